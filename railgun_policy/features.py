@@ -67,6 +67,7 @@ __all__ = [
     "FeatureError",
     "FeatureSet",
     "NUM_SYMMETRIES",
+    "TRANSFORMED_ACTION",
     "augment",
     "build_features",
     "build_features_batch",
@@ -220,8 +221,22 @@ def _move_effect(costs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]
 
 
 # --------------------------------------------------------------------------------------------- feature sets
-Builder = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
-"""``builder(out (C,H,W) float32 zeroed, obstacles, positions, goals, costs (N,5), active (N,))`` fills ``out``."""
+@dataclass(frozen=True)
+class _Agents:
+    """The active agents of a batch of states, flattened: agent k belongs to state ``batch[k]``, where it is
+    agent ``index[k]`` of ``count[k]``; ``costs`` are its neighbour costs ``(K, 5)``."""
+
+    batch: np.ndarray
+    positions: np.ndarray
+    goals: np.ndarray
+    costs: np.ndarray
+    index: np.ndarray
+    count: np.ndarray
+
+
+Builder = Callable[[np.ndarray, np.ndarray, _Agents], None]
+"""``builder(out (B,C,H,W) float32 zeroed, obstacles (B,H,W) bool, agents)`` fills ``out``; one implementation
+serves a single state (B = 1) and a batch."""
 
 
 @dataclass(frozen=True)
@@ -278,7 +293,60 @@ class FeatureSet:
             if out.shape != shape or out.dtype != np.float32:
                 raise FeatureError(f"out must be float32 of shape {shape}, got {out.dtype} {out.shape}")
             out[...] = 0.0
-        self.builder(out, obs, pos, gl, c, act)
+        idx = np.flatnonzero(act)
+        agents = _Agents(np.zeros(idx.size, np.int64), pos[idx], gl[idx], c[idx], idx, np.full(idx.size, pos.shape[0]))
+        self.builder(out[None], obs[None], agents)
+        return out
+
+    def build_flat(
+        self,
+        obstacles: np.ndarray,
+        batch: np.ndarray,
+        positions: np.ndarray,
+        goals: np.ndarray,
+        costs: np.ndarray,
+        index: np.ndarray,
+        count: np.ndarray,
+        out: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Features ``(B, C, H, W)`` of B same-sized states given as one flat list of K agents (no Python loop
+        over states): ``obstacles (B, H, W)``; per agent its state ``batch (K,)``, cell, goal, neighbour costs
+        ``(K, 5)`` (`neighbour_costs`), and its ``index`` among the ``count`` agents of its state (only the
+        ``paper`` set reads those two). Inactive agents are simply left out of the list."""
+        obs = np.asarray(obstacles)
+        if obs.ndim != 3 or 0 in obs.shape:
+            raise FeatureError(f"obstacles must be a non-empty (B, H, W) array, got shape {obs.shape}")
+        obs = obs.astype(bool, copy=False)
+        nb, h, w = obs.shape
+        pos, gl = _as_cells(positions, "positions"), _as_cells(goals, "goals")
+        k = pos.shape[0]
+        bi, ix, ct = (np.asarray(a, dtype=np.int64).reshape(-1) for a in (batch, index, count))
+        c = np.asarray(costs)
+        if gl.shape[0] != k or bi.shape[0] != k or ix.shape[0] != k or ct.shape[0] != k or c.shape != (k, NUM_ACTIONS):
+            raise FeatureError(f"positions ({k}), goals, batch, index, count and costs (K, 5) must describe the same "
+                               f"agents; got {gl.shape[0]}, {bi.shape[0]}, {ix.shape[0]}, {ct.shape[0]} and {c.shape}")
+        if k and (bi.min() < 0 or bi.max() >= nb):
+            raise FeatureError(f"batch indices must be in 0..{nb - 1}")
+        for what, cells in (("position", pos), ("goal", gl)):
+            bad = (cells[:, 0] < 0) | (cells[:, 0] >= h) | (cells[:, 1] < 0) | (cells[:, 1] >= w)
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise FeatureError(f"{what} of agent {i} at {cells[i].tolist()} is outside the {h}x{w} map")
+            on_obs = obs[bi, cells[:, 0], cells[:, 1]]
+            if on_obs.any():
+                i = int(np.flatnonzero(on_obs)[0])
+                raise FeatureError(f"{what} of agent {i} (state {int(bi[i])}) at {cells[i].tolist()} is on an obstacle")
+        c = c.astype(np.int64)
+        rr, cc, _ = _neighbour_cells((h, w), pos)
+        c[:, 1:][obs[bi[:, None], rr[:, 1:], cc[:, 1:]]] = UNREACHABLE
+        shape = (nb, self.num_channels, h, w)
+        if out is None:
+            out = np.zeros(shape, dtype=np.float32)
+        else:
+            if out.shape != shape or out.dtype != np.float32:
+                raise FeatureError(f"out must be float32 of shape {shape}, got {out.dtype} {out.shape}")
+            out[...] = 0.0
+        self.builder(out, obs, _Agents(bi, pos, gl, c, ix, ct))
         return out
 
 
@@ -321,50 +389,49 @@ def _paper_gradient(pos: np.ndarray, gl: np.ndarray, lowers: np.ndarray) -> np.n
     return np.where(lowers.any(axis=1), best, 0)
 
 
-def _build_paper(out, obs, pos, gl, costs, act) -> None:
-    h, w = obs.shape
-    n = pos.shape[0]
-    out[0] = obs
-    idx = np.flatnonzero(act)
-    if idx.size == 0:
+def _build_paper(out, obs, agents: _Agents) -> None:
+    h, w = obs.shape[1:]
+    out[:, 0] = obs
+    if agents.batch.size == 0:
         return
-    p, g, c = pos[idx], gl[idx], costs[idx]
-    value = ((idx + 1) / n).astype(np.float32)
-    out[1, p[:, 0], p[:, 1]] = value  # ascending idx: on a (invalid) shared cell the last, largest, wins
-    np.maximum.at(out[2], (g[:, 0], g[:, 1]), value)
-    reachable, lowers, _ = _move_effect(c)
-    out[3, p[:, 0], p[:, 1]] = np.where(reachable, c[:, 0] / float(h + w), -1.0)
-    a = _paper_gradient(p, g, lowers)
-    out[4, p[:, 0], p[:, 1]] = MOVES[a, 1]
-    out[5, p[:, 0], p[:, 1]] = MOVES[a, 0]
-
-
-def _build_railgun_v1(out, obs, pos, gl, costs, act) -> None:
-    h, w = obs.shape
-    out[0] = obs
-    idx = np.flatnonzero(act)
-    if idx.size == 0:
-        return
-    p, g, c = pos[idx], gl[idx], costs[idx]
+    b, p, g, c = agents.batch, agents.positions, agents.goals, agents.costs
     pr, pc = p[:, 0], p[:, 1]
-    out[1, pr, pc] = 1.0
+    value = ((agents.index + 1) / agents.count).astype(np.float32)
+    order = np.argsort(agents.index, kind="stable")  # on an (invalid) shared cell the largest index is written last
+    out[b[order], 1, pr[order], pc[order]] = value[order]
+    np.maximum.at(out, (b, 2, g[:, 0], g[:, 1]), value)
+    reachable, lowers, _ = _move_effect(c)
+    out[b, 3, pr, pc] = np.where(reachable, c[:, 0] / float(h + w), -1.0)
+    a = _paper_gradient(p, g, lowers)
+    out[b, 4, pr, pc] = MOVES[a, 1]
+    out[b, 5, pr, pc] = MOVES[a, 0]
+
+
+def _build_railgun_v1(out, obs, agents: _Agents) -> None:
+    nb, h, w = obs.shape
+    out[:, 0] = obs
+    if agents.batch.size == 0:
+        return
+    b, p, g, c = agents.batch, agents.positions, agents.goals, agents.costs
+    pr, pc = p[:, 0], p[:, 1]
+    out[b, 1, pr, pc] = 1.0
     at_goal = (p == g).all(axis=1)
-    out[2, pr[at_goal], pc[at_goal]] = 1.0
+    out[b[at_goal], 2, pr[at_goal], pc[at_goal]] = 1.0
     reachable, lowers, raises = _move_effect(c)
     effect = raises.astype(np.float32) - lowers.astype(np.float32)  # (n, 4): -1 lowers, +1 raises, 0 impossible
     for k in range(4):
-        out[3 + k, pr, pc] = effect[:, k]
+        out[b, 3 + k, pr, pc] = effect[:, k]
     cost = np.log1p(np.minimum(c[:, 0], UNREACHABLE - 1).astype(np.float64)) / np.log1p(h + w)
-    out[7, pr, pc] = np.where(reachable, cost, -1.0)
-    out[8, g[:, 0], g[:, 1]] = 1.0
+    out[b, 7, pr, pc] = np.where(reachable, cost, -1.0)
+    out[b, 8, g[:, 0], g[:, 1]] = 1.0
     scale = float(max(h, w))
-    out[9, pr, pc] = (g[:, 0] - pr) / scale
-    out[10, pr, pc] = (g[:, 1] - pc) / scale
-    # demand: each lowering move of each agent adds 1/4 to the cell it leads to
+    out[b, 9, pr, pc] = (g[:, 0] - pr) / scale
+    out[b, 10, pr, pc] = (g[:, 1] - pc) / scale
+    # demand: each lowering move of each agent adds 1/4 to the cell it leads to (lowering moves stay on the map)
     tr = pr[:, None] + MOVES[None, 1:, 0]
     tc = pc[:, None] + MOVES[None, 1:, 1]
-    flat = (tr * w + tc)[lowers]  # lowering moves are always on the map
-    out[11] = (np.bincount(flat, minlength=h * w).reshape(h, w) * 0.25).astype(np.float32)
+    flat = ((b[:, None] * h + tr) * w + tc)[lowers]
+    out[:, 11] = (np.bincount(flat, minlength=nb * h * w).reshape(nb, h, w) * 0.25).astype(np.float32)
 
 
 register_feature_set(
@@ -440,16 +507,15 @@ def build_features_batch(
     for b, s in enumerate(states):
         if np.shape(s["obstacles"]) != shape:
             raise FeatureError(f"state {b} has a {np.shape(s['obstacles'])} map, state 0 has {shape}; batch same-sized maps")
-    full = (len(states), fs.num_channels) + tuple(shape)
-    if out is None:
-        out = np.empty(full, dtype=np.float32)
-    elif out.shape != full or out.dtype != np.float32:
-        raise FeatureError(f"out must be float32 of shape {full}, got {out.dtype} {out.shape}")
+    parts = []
     for b, s in enumerate(states):
-        fs.build(
-            s["obstacles"], s["positions"], s["goals"], s.get("distances"), costs=s.get("costs"), active=s.get("active"), out=out[b]
-        )
-    return out
+        obs, pos, gl, act = _check_state(s["obstacles"], s["positions"], s["goals"], s.get("active"))
+        c = _costs_for(obs, pos, gl, s.get("distances"), s.get("costs"))
+        idx = np.flatnonzero(act)
+        parts.append((obs, np.full(idx.size, b), pos[idx], gl[idx], c[idx], idx, np.full(idx.size, pos.shape[0])))
+    obs, batch, pos, gl, c, idx, count = zip(*parts)
+    return fs.build_flat(np.stack(obs), np.concatenate(batch), np.concatenate(pos), np.concatenate(gl),
+                         np.concatenate(c), np.concatenate(idx), np.concatenate(count), out=out)
 
 
 def features_from_simulator(sim, feature_set: str | FeatureSet | None = None, out: np.ndarray | None = None) -> np.ndarray:
@@ -531,6 +597,8 @@ def _action_permutation(sym: int) -> np.ndarray:
 
 
 _PERMS = np.stack([_action_permutation(s) for s in range(NUM_SYMMETRIES)])
+TRANSFORMED_ACTION = _PERMS
+"""``TRANSFORMED_ACTION[sym, a]``: the action that plays the role of action ``a`` after symmetry ``sym`` ``(8, 5)``."""
 
 
 def inverse_symmetry(sym: int) -> int:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from railgun_env import Instance, Simulator
 from railgun_policy.data import DatasetError, Shard, ShardError, generate_dataset, get_preset
@@ -108,6 +109,30 @@ def test_augmented_label_moves_agent_to_rotated_next_cell(tiny):
         assert base[index][1].numpy()[pos[:, 0], pos[:, 1]].tolist() == ep.actions[t].tolist()
         checked.add(sym)
     assert checked == set(range(NUM_SYMMETRIES))
+
+
+def test_batched_samples_equal_single_samples_and_follow_the_symmetry(tiny):
+    """The DataLoader's batched path gives the per-index samples; and since the default feature set is exactly
+    equivariant, an augmented sample's features are the transformed features of the plain sample."""
+    from railgun_policy.features import transform_features
+
+    ds = ExpertDataset(tiny, split="all", augment=True)
+    base = ExpertDataset(tiny, split="all", augment=False)
+    indices = list(range(0, len(ds), 2))
+    batch = ds.__getitems__(indices)
+    assert len(batch) == len(indices)
+    for index, (feats, target, mask) in zip(indices, batch):
+        single = ds[index]
+        for got, want in zip((feats, target, mask), single):
+            assert torch.equal(got, want)
+        sym = symmetry_of(ds.seed, ds.epoch, index)
+        plain = base[index][0].numpy()
+        np.testing.assert_allclose(feats.numpy(), transform_features(plain, sym, ds.feature_set), atol=1e-6)
+    loader = torch.utils.data.DataLoader(ds, batch_size=8, shuffle=False)
+    feats, target, mask = next(iter(loader))
+    assert torch.equal(feats, torch.stack([ds[i][0] for i in range(8)]))
+    with pytest.raises(IndexError, match="out of range"):
+        ds.__getitems__([0, len(ds)])
 
 
 def test_symmetry_draw_is_uniform_and_varies_with_seed_and_epoch():

@@ -353,3 +353,26 @@ def test_features_from_simulator_follow_the_rollout():
     assert np.argwhere(f[fs.channel("goal")]).tolist() == [[2, 1]]
     with pytest.raises(FeatureError, match="map"):
         build_features(np.zeros((4, 4), bool), sim.positions, sim.goals, inst.distances)
+
+
+@pytest.mark.parametrize("name", sorted(FEATURE_SETS))
+def test_batched_build_equals_one_state_at_a_time(name):
+    """One vectorized build over a batch (differing agent counts, inactive agents, agents on their goals)
+    gives exactly each state's own features."""
+    rng = np.random.default_rng(7)
+    states = []
+    for n in (1, 5, 9, 3):
+        obs, pos, goals = random_state(rng, h=8, w=8, n=n)
+        goals[0] = pos[0]  # one agent at its goal
+        active = rng.random(n) < 0.7
+        states.append(dict(obstacles=obs, positions=pos, goals=goals, active=active, distances=distance_fields(obs, goals)))
+    batch = build_features_batch(states, name)
+    assert batch.shape == (4, get_feature_set(name).num_channels, 8, 8)
+    for b, s in enumerate(states):
+        one = build_features(s["obstacles"], s["positions"], s["goals"], s["distances"], name, active=s["active"])
+        np.testing.assert_array_equal(batch[b], one)
+    with pytest.raises(FeatureError, match="on an obstacle"):
+        fs = get_feature_set(name)
+        obs = states[0]["obstacles"]
+        blocked = np.argwhere(obs)[0]
+        fs.build_flat(obs[None], [0], blocked[None], blocked[None], np.zeros((1, 5)), [0], [1])

@@ -248,6 +248,11 @@ def test_space_time_astar_matches_bfs():
         out = np.empty(hz + 1, dtype=np.int32)
         a = space_time_astar(start, goal, dist, occ, nbr, stamp, 1, parent, heap, out, 1 << 30)
         assert a == bfs_earliest_arrival(obs, occ, start, goal)
+        # with an arrival bound: the same path if it arrives in time, else none
+        limit = int(rng.integers(0, hz + 1))
+        bounded = space_time_astar(start, goal, dist, occ, nbr, np.zeros_like(occ), 1, parent, heap,
+                                   np.empty(hz + 1, dtype=np.int32), 1 << 30, limit)
+        assert bounded == (a if 0 <= a <= limit else -1)
         if a >= 0:
             path = out[: a + 1]
             assert path[0] == start and path[-1] == goal
@@ -277,6 +282,27 @@ def test_lns_refiner_keeps_solutions_valid_and_never_worse():
         last = ref.cost
     assert ref.accepted > 0 and ref.cost >= inst.lower_bound_soc()
 
+
+
+@pytest.mark.parametrize("deadline", [None, 14])
+def test_bounded_lns_keeps_exactly_the_rounds_of_unbounded_lns(deadline):
+    """Cutting a re-plan off once its round cannot be kept changes nothing but the work: after the same
+    rounds from the same random stream, both refiners hold the same paths."""
+    inst = open_instance(n=16, side=6, seed=4)
+    sol = LaCAM(anytime=False).plan(inst, time_limit=10.0, seed=0)
+    w = inst.grid.width
+    start = sol.paths if deadline is None else np.concatenate([np.repeat(sol.paths[:1], 10, axis=0), sol.paths])
+    dist = np.ascontiguousarray(inst.distances.fields(inst.goals).reshape(inst.num_agents, -1))
+    goal_cell = (inst.goals[:, 0] * w + inst.goals[:, 1]).astype(np.int32)
+    refiners = [LNSRefiner(start[..., 0] * w + start[..., 1], dist, goal_cell, neighbor_table(inst.grid.obstacles), w,
+                           np.random.default_rng(5), subset_size=4, deadline_step=deadline, bounded=b)
+                for b in (True, False)]
+    for _ in range(8):
+        for ref in refiners:
+            ref.step(15)
+        assert np.array_equal(refiners[0].paths(), refiners[1].paths())
+        assert refiners[0].accepted == refiners[1].accepted
+    assert 0 < refiners[0].accepted < refiners[0].rounds
 
 
 def test_lateness_counts_steps_past_the_deadline():

@@ -22,7 +22,7 @@ from torch.utils.data import Dataset
 from railgun_env.distance import UNREACHABLE, distance_fields
 from railgun_env.grid import MOVES
 
-from ..features import NUM_SYMMETRIES, augment as augment_sample, get_feature_set
+from ..features import NUM_SYMMETRIES, TRANSFORMED_ACTION, get_feature_set, transform_grid, transform_positions
 from .generate import MANIFEST_FILE, DatasetError
 from .shards import Shard
 
@@ -149,27 +149,75 @@ class ExpertDataset(Dataset):
 
     def sample_arrays(self, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Untransformed numpy sample: features ``(C, H, W)``, target ``(H, W)`` and mask ``(H, W)``."""
-        e, t = self.locate(index)
-        ep = self.episodes[e]
-        pos = ep.positions[t].astype(np.int64)
-        costs = ep.costs[t].astype(np.int64)
-        costs[costs < 0] = UNREACHABLE
-        feats = self.feature_set.build(ep.obstacles, pos, ep.goals, costs=costs)
-        h, w = ep.obstacles.shape
-        target = np.zeros((h, w), dtype=np.int64)
-        mask = np.zeros((h, w), dtype=bool)
-        target[pos[:, 0], pos[:, 1]] = ep.actions[t]
-        mask[pos[:, 0], pos[:, 1]] = True
-        return feats, target, mask
+        feats, target, mask = self._build([index], augment=False)
+        return feats[0], target[0], mask[0]
 
     def __getitem__(self, index: int):
-        feats, target, mask = self.sample_arrays(index)
-        if self.augment:
-            sym = symmetry_of(self.seed, self.epoch, index)
-            if sym:
-                labels = np.where(mask, target, -1)
-                feats, labels = augment_sample(feats, labels, sym, self.feature_set)
-                mask = labels >= 0
-                target = np.where(mask, labels, 0)
-        return (torch.from_numpy(np.ascontiguousarray(feats)), torch.from_numpy(np.ascontiguousarray(target)),
-                torch.from_numpy(np.ascontiguousarray(mask)))
+        feats, target, mask = self._build([index], self.augment)
+        return torch.from_numpy(feats[0]), torch.from_numpy(target[0]), torch.from_numpy(mask[0])
+
+    def __getitems__(self, indices: list[int]) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """A DataLoader batch in one vectorized feature build (the DataLoader calls this instead of
+        ``__getitem__`` per index); the same samples as ``[self[i] for i in indices]``."""
+        keys = self._keys(indices, self.augment)
+        shapes = {self.episodes[e].obstacles.shape if sym % 2 == 0 else self.episodes[e].obstacles.shape[::-1]
+                  for e, _, sym in keys}
+        if len(shapes) > 1:  # maps of different sizes in one batch: build them one by one
+            return [self[i] for i in indices]
+        feats, target, mask = (torch.from_numpy(a) for a in self._build_keys(keys))
+        return [(feats[b], target[b], mask[b]) for b in range(len(keys))]
+
+    def _keys(self, indices, augment: bool) -> list[tuple[int, int, int]]:
+        """``(episode, timestep, symmetry)`` of each sample index."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        if idx.size and (idx.min() < 0 or idx.max() >= len(self)):
+            bad = int(idx[(idx < 0) | (idx >= len(self))][0])
+            raise IndexError(f"sample {bad} out of range (dataset has {len(self)})")
+        ep = np.searchsorted(self._offsets, idx, side="right") - 1
+        t = idx - self._offsets[ep]
+        syms = [symmetry_of(self.seed, self.epoch, i) if augment else 0 for i in idx.tolist()]
+        return list(zip(ep.tolist(), t.tolist(), syms))
+
+    def _build(self, indices, augment: bool):
+        return self._build_keys(self._keys(indices, augment))
+
+    def _build_keys(self, keys) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Features ``(B, C, H, W)``, targets ``(B, H, W)`` and masks of same-sized samples: each symmetry is
+        applied to the state (map, cells, the four move costs, the expert's action) before one batched build,
+        so no feature map is rotated."""
+        obstacles, pos, goals, costs, actions, batch, syms = [], [], [], [], [], [], []
+        for b, (e, t, sym) in enumerate(keys):
+            ep = self.episodes[e]
+            obstacles.append(transform_grid(ep.obstacles, sym))
+            pos.append(ep.positions[t])
+            goals.append(ep.goals)
+            costs.append(ep.costs[t])
+            actions.append(ep.actions[t])
+            batch.append(np.full(ep.goals.shape[0], b, dtype=np.int64))
+            syms.append(np.full(ep.goals.shape[0], sym, dtype=np.int64))
+        obs = np.stack(obstacles)
+        h0, w0 = self.episodes[keys[0][0]].obstacles.shape
+        bi, sym = np.concatenate(batch), np.concatenate(syms)
+        p = np.concatenate(pos).astype(np.int64)
+        g = np.concatenate(goals).astype(np.int64)
+        c = np.concatenate(costs).astype(np.int64)
+        a = np.concatenate(actions).astype(np.int64)
+        counts = np.bincount(bi, minlength=len(keys))
+        index = np.arange(bi.size) - np.concatenate([[0], np.cumsum(counts)[:-1]])[bi]
+        if sym.any():
+            for s in np.unique(sym[sym > 0]).tolist():
+                sel = sym == s
+                p[sel] = transform_positions(p[sel], h0, w0, s)
+                g[sel] = transform_positions(g[sel], h0, w0, s)
+            perm = TRANSFORMED_ACTION[sym]  # (K, 5): the action that plays the role of action a
+            moved = np.empty_like(c)
+            moved[np.arange(c.shape[0])[:, None], perm] = c
+            c, a = moved, perm[np.arange(a.size), a]
+        c[c < 0] = UNREACHABLE
+        feats = self.feature_set.build_flat(obs, bi, p, g, c, index, counts[bi])
+        nb, h, w = obs.shape
+        target = np.zeros((nb, h, w), dtype=np.int64)
+        mask = np.zeros((nb, h, w), dtype=bool)
+        target[bi, p[:, 0], p[:, 1]] = a
+        mask[bi, p[:, 0], p[:, 1]] = True
+        return feats, target, mask

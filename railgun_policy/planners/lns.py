@@ -76,12 +76,14 @@ def _heap_pop(heap, size):
 
 
 @nb.njit(cache=True, nogil=True)
-def space_time_astar(start, goal, dist_row, occ, nbr, stamp, stamp_id, parent, heap, out, max_expansions):
+def space_time_astar(start, goal, dist_row, occ, nbr, stamp, stamp_id, parent, heap, out, max_expansions,
+                     max_arrival=np.int64(1 << 62)):
     """Earliest-arrival path from ``start`` (time 0) to ``goal`` avoiding ``occ`` (vertex and swap
     conflicts) and reaching the goal after its last visit by another agent, within the horizon
     ``occ.shape[0] - 1``. Writes cells into ``out[0..a]`` and returns the arrival step ``a`` (-1: none).
     ``stamp`` ``(Hz+1, V)`` int32 marks generated states with ``stamp_id``; ``parent`` same shape. Gives up
-    (-1) after ``max_expansions`` expanded states."""
+    (-1) after ``max_expansions`` expanded states, or as soon as no path can arrive by ``max_arrival`` (the
+    queue is ordered by a lower bound on the arrival step, so this never cuts a path that would arrive in time)."""
     hz = occ.shape[0] - 1
     v_count = occ.shape[1]
     last_visit = -1
@@ -102,6 +104,8 @@ def space_time_astar(start, goal, dist_row, occ, nbr, stamp, stamp_id, parent, h
     while size > 0 and expanded < max_expansions:
         expanded += 1
         key, size = _heap_pop(heap, size)
+        if key // big > max_arrival:
+            return -1
         rem = key % big
         t = hz - rem // v_count
         v = rem % v_count
@@ -133,41 +137,61 @@ def space_time_astar(start, goal, dist_row, occ, nbr, stamp, stamp_id, parent, h
 
 @nb.njit(cache=True, nogil=True)
 def lns_round(P, arrival, occ, subset, dist, goal_cell, nbr, stamp, stamp_base, parent, heap, newP, new_arrival,
-              max_expansions, deadline_step):
+              max_expansions, deadline_step, bounded):
     """Re-plan the agents ``subset`` (in that order) against everyone else. Keeps the new paths (updating
     ``P``, ``arrival``, ``occ``) when (summed lateness past ``deadline_step``, summed cost) of the subset does
     not grow lexicographically (``deadline_step`` < 0: no deadline, cost only); returns whether it did.
-    ``stamp_base``: a fresh stamp id base (ids ``stamp_base .. stamp_base + len(subset) - 1`` are used)."""
+    ``stamp_base``: a fresh stamp id base (ids ``stamp_base .. stamp_base + len(subset) - 1`` are used).
+    With ``bounded`` each search stops once its agent can no longer arrive early enough for the round to be
+    kept (the lateness or cost left over by the agents planned before it, less the lower bounds of those
+    after it): rounds that would be rejected end early, and kept rounds are the same as without the bound."""
     hz1 = P.shape[0]
     k = subset.shape[0]
+    old = 0
+    old_late = 0
+    rest_lower = 0
+    for s in range(k):
+        a0 = arrival[subset[s]]
+        old += max(a0, 1)
+        if deadline_step >= 0:
+            old_late += max(a0 - deadline_step, 0)
+        rest_lower += max(np.int64(dist[subset[s], P[0, subset[s]]]), 1)
     for s in range(k):
         _set_path(occ, P, subset[s], -1)
     ok = True
     done = 0
+    new = 0
+    new_late = 0
+    unbounded = np.int64(1 << 62)
     for s in range(k):
         i = subset[s]
+        rest_lower -= max(np.int64(dist[i, P[0, i]]), 1)
+        limit = unbounded
+        if bounded:
+            if old_late > 0:  # the subset's lateness must not grow: what the agents before left of it
+                limit = deadline_step + old_late - new_late
+            else:  # nobody may be late, and the summed cost must not grow
+                limit = old - new - rest_lower
+                if deadline_step >= 0:
+                    limit = min(limit, np.int64(deadline_step))
+            if limit < (0 if old_late > 0 else 1):  # (a cost is at least 1; a lateness at least 0)
+                ok = False
+                break
         a = space_time_astar(P[0, i], goal_cell[i], dist[i], occ, nbr, stamp, stamp_base + s, parent, heap, newP[:, s],
-                             max_expansions)
+                             max_expansions, limit)
         if a < 0:
             ok = False
             break
         for t in range(a + 1, hz1):
             newP[t, s] = goal_cell[i]
         new_arrival[s] = a
+        new += max(a, 1)
+        if deadline_step >= 0:
+            new_late += max(a - deadline_step, 0)
         for t in range(hz1):
             occ[t, newP[t, s]] = i
         done += 1
     if ok:
-        old = 0
-        new = 0
-        old_late = 0
-        new_late = 0
-        for s in range(k):
-            old += max(arrival[subset[s]], 1)
-            new += max(new_arrival[s], 1)
-            if deadline_step >= 0:
-                old_late += max(arrival[subset[s]] - deadline_step, 0)
-                new_late += max(new_arrival[s] - deadline_step, 0)
         ok = new_late < old_late or (new_late == old_late and new <= old)
     if ok:
         for s in range(k):
@@ -197,11 +221,13 @@ class LNSRefiner:
         max_expansions: A* states expanded per agent before the round is given up.
         deadline_step: arrivals after this step count as failures (POGEMA's ``max_episode_steps``); None: no
             deadline, the summed cost alone decides.
+        bounded: cut each re-plan off once its round can no longer be kept (`lns_round`); the same rounds
+            are kept either way, only sooner (False is there to measure that).
     """
 
     def __init__(self, paths: np.ndarray, dist: np.ndarray, goal_cell: np.ndarray, nbr: np.ndarray, width: int,
                  rng: np.random.Generator, subset_size: int = 8, horizon: int | None = None,
-                 max_expansions: int = 20000, deadline_step: int | None = None) -> None:
+                 max_expansions: int = 20000, deadline_step: int | None = None, bounded: bool = True) -> None:
         cells = np.asarray(paths, dtype=np.int32)
         T = cells.shape[0] - 1
         self.n = cells.shape[1]
@@ -230,6 +256,7 @@ class LNSRefiner:
         self.accepted = 0
         self.lower = np.maximum(dist[np.arange(self.n), cells[0]], 1)
         self.deadline_step = -1 if deadline_step is None else int(deadline_step)
+        self.bounded = bool(bounded)
 
     @property
     def cost(self) -> int:
@@ -281,7 +308,8 @@ class LNSRefiner:
             self.stamp_id = 1
         ok = lns_round(self.P, self.arrival, self.occ, subset, self.dist, self.goal_cell, self.nbr, self.stamp,
                        self.stamp_id, self.parent, self.heap, self.newP, self.new_arrival,
-                       self.max_expansions if max_expansions is None else int(max_expansions), self.deadline_step)
+                       self.max_expansions if max_expansions is None else int(max_expansions), self.deadline_step,
+                       self.bounded)
         self.stamp_id += len(subset)
         self.rounds += 1
         self.accepted += int(ok)
