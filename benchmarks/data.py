@@ -13,6 +13,7 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
@@ -29,7 +30,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--loader-workers", type=int, default=2)
     ap.add_argument("--batch-size", type=int, default=256)
-    ap.add_argument("--batches", type=int, default=60)
+    ap.add_argument("--batches", type=int, default=60, help="batches per timing window")
+    ap.add_argument("--windows", type=int, default=3)
     ap.add_argument("--feature-set", default=None)
     ap.add_argument("--loader-only", action="store_true", help="skip generation: measure the loader on --out as it is")
     args = ap.parse_args()
@@ -68,17 +70,21 @@ def loader(args) -> None:
                         persistent_workers=args.loader_workers > 0, drop_last=True)
     it = iter(loader)
     next(it)  # worker start-up
-    n = 0
-    t0 = time.perf_counter()
-    for _ in range(args.batches):
-        try:
-            feats, _, _ = next(it)
-        except StopIteration:
-            break
-        n += feats.shape[0]
-    dt = time.perf_counter() - t0
-    print(f"| loader samples/s ({args.loader_workers} workers, batch {args.batch_size}, augment) | {n / dt:.0f} |")
-
+    rates = []
+    for _ in range(args.windows):  # several windows: other processes on a small machine make one window noisy
+        n = 0
+        t0 = time.perf_counter()
+        for _ in range(args.batches):
+            try:
+                feats, _, _ = next(it)
+            except StopIteration:
+                it = iter(loader)
+                feats, _, _ = next(it)
+            n += feats.shape[0]
+        rates.append(n / (time.perf_counter() - t0))
+    print(f"| loader samples/s ({args.loader_workers} workers, batch {args.batch_size}, augment; median of "
+          f"{args.windows} windows of {args.batches} batches) | {float(np.median(rates)):.0f} "
+          f"({', '.join(f'{r:.0f}' for r in rates)}) |")
 
 if __name__ == "__main__":
     torch.set_num_threads(1)

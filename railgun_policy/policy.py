@@ -4,7 +4,9 @@ A *state* is anything `railgun_env.baselines.as_agent_state` reads: a `railgun_e
 env (its instance, current positions and goals), an observation dict of the Gymnasium envs (``"map"`` with
 obstacles in channel 0, ``"positions"``, ``"goals"``), or a tuple ``(obstacles, positions, goals)``.
 
-``logits(state) -> (5, H, W)``; ``act(state, mode, temperature, shield) -> (N,)`` actions. Moves off the
+``logits(state) -> (5, H, W)``; ``act(state, mode, temperature, shield) -> (N,)`` actions. With
+``symmetries=8`` (or 4) the logits are a test-time ensemble: the mean log-probabilities of the U-Net over the
+symmetries of the square of the input (each mapped back), renormalised, from one batched pass. Moves off the
 map or into obstacles are masked. With ``shield=True`` (the default) the actions go through PIBT with the
 policy's preferences (CS-PIBT, Veerapaneni et al. 2024) and are collision-free; ``shield=False`` returns
 the raw per-agent actions, which the simulator then resolves with its collision system (as in the paper).
@@ -26,12 +28,21 @@ from railgun_env.baselines import AgentState, as_agent_state
 from railgun_env.distance import DistanceCache
 from railgun_env.grid import NUM_ACTIONS
 
-from .features import gather_agent_logits, get_feature_set, legal_action_mask
+from .features import (
+    gather_agent_logits,
+    get_feature_set,
+    inverse_symmetry,
+    legal_action_mask,
+    transform_features,
+    transform_logits,
+)
 from .planners.pibt import initial_priorities, neighbor_table, pibt_step, preferences_from_scores, update_priorities
 from .unet import UNet, UNetConfig
 
 CHECKPOINT_FORMAT = "railgun-checkpoint-v1"
 PRECISIONS = ("fp32", "bf16")
+SYMMETRY_ENSEMBLES = (1, 4, 8)
+"""Test-time ensembles `RailgunPolicy` offers: 1 (off), 4 (the rotations), 8 (rotations and reflections)."""
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default"
 """Folder of the pretrained checkpoint shipped inside the package."""
 
@@ -90,7 +101,7 @@ class RailgunPolicy:
     """A U-Net with its feature set, on a device. See the module docstring for states and modes."""
 
     def __init__(self, model: UNet, feature_set: str | None = None, device: str | torch.device | None = None,
-                 meta: dict | None = None, precision: str = "fp32") -> None:
+                 meta: dict | None = None, precision: str = "fp32", symmetries: int = 1) -> None:
         self.feature_set = get_feature_set(feature_set)
         if model.config.in_channels != self.feature_set.num_channels:
             raise CheckpointError(
@@ -101,6 +112,9 @@ class RailgunPolicy:
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         self.precision = precision
+        if symmetries not in SYMMETRY_ENSEMBLES:
+            raise ValueError(f"symmetries must be one of {SYMMETRY_ENSEMBLES}, got {symmetries!r}")
+        self.symmetries = int(symmetries)
         self.model = model.to(self.device).eval()
         if precision == "bf16":
             self.model = self.model.to(memory_format=torch.channels_last)
@@ -122,9 +136,11 @@ class RailgunPolicy:
         return cls(model, fs.name, device, meta={"preset": preset})
 
     @classmethod
-    def from_pretrained(cls, path: str | Path | None = None, device=None, precision: str = "fp32") -> "RailgunPolicy":
+    def from_pretrained(cls, path: str | Path | None = None, device=None, precision: str = "fp32",
+                        symmetries: int = 1) -> "RailgunPolicy":
         """Load a checkpoint folder (``None``: the weights shipped with the package). ``precision="bf16"``
-        runs the U-Net under bfloat16 autocast (2-3x faster on recent CPUs; logits differ slightly)."""
+        runs the U-Net under bfloat16 autocast (2-3x faster on recent CPUs; logits differ slightly);
+        ``symmetries``: the test-time symmetry ensemble (1: off, 4 or 8; see the module docstring)."""
         folder = Path(path) if path is not None else SHIPPED_WEIGHTS
         config, state = load_checkpoint(folder)
         fs = get_feature_set(config["feature_set"]["name"])
@@ -138,7 +154,7 @@ class RailgunPolicy:
             model.load_state_dict(state, strict=True)
         except RuntimeError as exc:
             raise CheckpointError(f"checkpoint {folder}: weights do not match the model config: {exc}") from exc
-        return cls(model, fs.name, device, meta=config, precision=precision)
+        return cls(model, fs.name, device, meta=config, precision=precision, symmetries=symmetries)
 
     def save(self, folder: str | Path, extra: dict | None = None) -> Path:
         """Write ``model.safetensors`` + ``config.json`` into ``folder`` (atomically, file by file)."""
@@ -157,27 +173,53 @@ class RailgunPolicy:
         one U-Net pass (their maps must share one padded size, see `padded_shape`)."""
         states = state if isinstance(state, list) else [state]
         feats = [self.features(s) for s in states]
-        multiple = self.model.config.multiple
-        shapes = {padded_shape(f.shape[1:], multiple) for f in feats}
+        shapes = {padded_shape(f.shape[1:], self.model.config.multiple) for f in feats}
         if len(shapes) != 1:
             raise ValueError(f"a batch of states needs maps of one padded size, got {sorted(shapes)}")
-        [(hp, wp)] = shapes
-        # pad exactly as the U-Net pads a single input: obstacle channel 1, other channels 0
-        x = np.zeros((len(feats), feats[0].shape[0], hp, wp), dtype=np.float32)
-        k_obs = self.feature_set.obstacle_channel
-        for b, f in enumerate(feats):
-            _, h, w = f.shape
-            x[b, :, :h, :w] = f
-            x[b, k_obs, h:, :] = 1.0
-            x[b, k_obs, :, w:] = 1.0
-        xt = torch.from_numpy(x).to(self.device)
-        if self.precision == "bf16":
-            with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16):
-                out = self.model(xt.contiguous(memory_format=torch.channels_last)).float().cpu().numpy()
-        else:
-            out = self.model(xt).float().cpu().numpy()
-        crops = [out[b, :, : f.shape[1], : f.shape[2]] for b, f in enumerate(feats)]
+        if self.symmetries == 1:
+            crops = self._forward(feats)
+        else:  # the ensemble: every symmetry image of every state in one pass, log-probabilities mapped back
+            k = self.symmetries
+            images = [transform_features(f, sym, self.feature_set) if sym else f for f in feats for sym in range(k)]
+            outs = self._forward(images)
+            crops = []
+            for b in range(len(feats)):
+                acc = np.zeros((NUM_ACTIONS,) + feats[b].shape[1:], dtype=np.float64)
+                for sym in range(k):
+                    lg = outs[b * k + sym].astype(np.float64)
+                    lg = lg - lg.max(axis=0, keepdims=True)
+                    lg = lg - np.log(np.exp(lg).sum(axis=0, keepdims=True))
+                    acc += transform_logits(lg, inverse_symmetry(sym)) if sym else lg
+                acc /= k
+                acc -= acc.max(axis=0, keepdims=True)
+                crops.append((acc - np.log(np.exp(acc).sum(axis=0, keepdims=True))).astype(np.float32))
         return crops if isinstance(state, list) else crops[0]
+
+    def _forward(self, feats: list[np.ndarray]) -> list[np.ndarray]:
+        """The U-Net's ``(5, h, w)`` logits of each ``(C, h, w)`` input, one pass per padded size."""
+        multiple = self.model.config.multiple
+        groups: dict[tuple[int, int], list[int]] = {}
+        for b, f in enumerate(feats):
+            groups.setdefault(padded_shape(f.shape[1:], multiple), []).append(b)
+        crops: list[np.ndarray | None] = [None] * len(feats)
+        k_obs = self.feature_set.obstacle_channel
+        for (hp, wp), members in groups.items():
+            # pad exactly as the U-Net pads a single input: obstacle channel 1, other channels 0
+            x = np.zeros((len(members), feats[0].shape[0], hp, wp), dtype=np.float32)
+            for j, b in enumerate(members):
+                _, h, w = feats[b].shape
+                x[j, :, :h, :w] = feats[b]
+                x[j, k_obs, h:, :] = 1.0
+                x[j, k_obs, :, w:] = 1.0
+            xt = torch.from_numpy(x).to(self.device)
+            if self.precision == "bf16":
+                with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16):
+                    out = self.model(xt.contiguous(memory_format=torch.channels_last)).float().cpu().numpy()
+            else:
+                out = self.model(xt).float().cpu().numpy()
+            for j, b in enumerate(members):
+                crops[b] = out[j, :, : feats[b].shape[1], : feats[b].shape[2]]
+        return crops
 
     def agent_probabilities(self, state, temperature: float = 1.0, logits: np.ndarray | None = None) -> np.ndarray:
         """``(N, 5)`` action probabilities of the agents, illegal moves (off map, into obstacles) set to 0.
@@ -242,8 +284,8 @@ class RailgunPolicy:
                 return probs.argmax(axis=1).astype(np.int64)
             u = rng.random((len(probs), 1))
             return np.minimum((probs.cumsum(axis=1) < u).sum(axis=1), NUM_ACTIONS - 1).astype(np.int64)
-        prefs = preferences_from_scores(probs, sample=mode == "sample", rng=rng)
         goals = np.asarray(s.goals, dtype=np.int64)
+        prefs = preferences_from_scores(probs, sample=mode == "sample", rng=rng)
         dist_now = s.distances.distances(goals, positions)
         nbr = self._neighbor_table(s.obstacles)
         if self._priorities is None or len(self._priorities) != len(positions) or s.t == 0:

@@ -192,3 +192,30 @@ def test_shield_priorities_reset_when_a_lifelong_goal_is_reached():
         actions = pol.act(sim, patience=1)
         np.testing.assert_array_equal(np.floor(pol._priorities).astype(np.int64), since)
     assert changes > 0  # the patience fallback walks agents to their goals: some goals were reached
+
+
+def test_symmetry_ensemble_is_equivariant():
+    """The 8-symmetry ensemble of any network commutes with the symmetries: the ensemble logits of a rotated
+    or reflected state are the rotated / reflected ensemble logits (a single network's are not)."""
+    from railgun_policy.features import transform_grid, transform_logits, transform_positions
+
+    rng = np.random.default_rng(3)
+    h, w = 9, 13  # not square: odd rotations change the padded size
+    obs = rng.random((h, w)) < 0.2
+    free = np.argwhere(~obs)
+    pick = rng.choice(len(free), size=12, replace=False)
+    pos, goals = free[pick[:6]], free[pick[6:]]
+    base = RailgunPolicy.from_preset("tiny", device="cpu", seed=0)
+    ens = RailgunPolicy(base.model, base.feature_set.name, "cpu", symmetries=8)
+    lg = ens.logits((obs, pos, goals))
+    np.testing.assert_allclose(np.log(np.exp(lg).sum(axis=0)), 0.0, atol=1e-5)  # log-probabilities
+    single_err = 0.0
+    for sym in range(1, 8):
+        state = (transform_grid(obs, sym).copy(), transform_positions(pos, h, w, sym), transform_positions(goals, h, w, sym))
+        np.testing.assert_allclose(ens.logits(state), transform_logits(lg, sym), atol=1e-4)
+        one = base.logits(state)
+        one = one - np.log(np.exp(one).sum(axis=0))
+        single_err = max(single_err, float(np.abs(one - transform_logits(lg, sym)).max()))
+    assert single_err > 1e-3
+    with pytest.raises(ValueError, match="symmetries"):
+        RailgunPolicy(base.model, base.feature_set.name, "cpu", symmetries=3)

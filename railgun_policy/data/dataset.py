@@ -6,7 +6,11 @@ a sample needs no BFS: ``__getitem__`` rebuilds the state at step t, builds the 
 returns ``(features (C, H, W) float32, target (H, W) int64, mask (H, W) bool)``: the expert's action at
 every agent's cell and where agents stand. With ``augment=True`` one of the 8 symmetries of the square
 is applied (labels remapped), drawn from ``(seed, epoch, index)`` so runs are reproducible; call
-`set_epoch` each epoch. The train/validation split is by map: no map is in both.
+`set_epoch` each epoch. The symmetry is applied to the state (map, cells, move costs, the expert's action)
+before the features are built, and a DataLoader batch is built in one vectorized pass (``__getitems__``,
+`FeatureSet.build_flat`): 6,800-8,800 samples/s with 2 workers on the `paper` data, against 4,500 for one
+sample at a time with rotated feature maps (`benchmarks/data.py`, this 2-core machine). The train/validation
+split is by map: no map is in both.
 """
 
 from __future__ import annotations

@@ -64,7 +64,8 @@ class AlgoConfig:
     arithmetic, ``"bf16"`` (bfloat16 autocast with channels-last tensors: 2-3x faster on CPUs with AMX / AVX-512
     BF16, logits rounded to bfloat16) or ``"fp32"``; ``device``: torch device of the policy in the workers
     (None: CUDA when available, else CPU); ``ppo_model``: the SB3 zip of ``ppo-decentralized``
-    (`railgun_policy.rl.decentralized`).
+    (`railgun_policy.rl.decentralized`); ``symmetries``: the learned policy's test-time symmetry ensemble (1: off,
+    4 or 8; `railgun_policy.policy.RailgunPolicy`).
     """
 
     checkpoint: str | None = None
@@ -78,6 +79,7 @@ class AlgoConfig:
     precision: str = "bf16"
     device: str | None = None
     ppo_model: str | None = None
+    symmetries: int = 1
 
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
@@ -92,6 +94,10 @@ class AlgoConfig:
             raise AlgorithmError(f"lacam_time must be > 0, got {self.lacam_time}")
         if self.batch_size < 1:
             raise AlgorithmError(f"batch_size must be >= 1, got {self.batch_size}")
+        from ..policy import SYMMETRY_ENSEMBLES
+
+        if self.symmetries not in SYMMETRY_ENSEMBLES:
+            raise AlgorithmError(f"symmetries must be one of {SYMMETRY_ENSEMBLES}, got {self.symmetries!r}")
 
 
 def check_algorithms(names: Iterable[str]) -> list[str]:
@@ -202,13 +208,13 @@ def run_classical(instance: Instance, algorithm: str, mode: str, config: AlgoCon
 # ------------------------------------------------------------------------------------------ learned runs
 
 
-def load_policy(checkpoint: str | None, device: str | None = "cpu", precision: str = "fp32"):
+def load_policy(checkpoint: str | None, device: str | None = "cpu", precision: str = "fp32", symmetries: int = 1):
     """`RailgunPolicy.from_pretrained(checkpoint)` (None: the shipped weights) on ``device`` (None: CUDA if
-    available), running the U-Net at ``precision``."""
+    available), running the U-Net at ``precision`` with the test-time ensemble of ``symmetries``."""
     from ..policy import CheckpointError, RailgunPolicy
 
     try:
-        return RailgunPolicy.from_pretrained(checkpoint, device=device, precision=precision)
+        return RailgunPolicy.from_pretrained(checkpoint, device=device, precision=precision, symmetries=symmetries)
     except CheckpointError as exc:
         raise AlgorithmError(f"the learned algorithms need a policy checkpoint: {exc}") from None
 

@@ -72,6 +72,8 @@ def run_settings(algorithm: str, config: AlgoConfig) -> dict:
         shield = algorithm == "railgun-shield"
         mode, temperature, patience = resolve_act_settings(shield, config.action_mode, config.temperature, config.patience)
         out.update(precision=config.precision, action_mode=mode, temperature=temperature)
+        if config.symmetries != 1:  # (not stored when off, so folders from before the option stay comparable)
+            out["symmetries"] = config.symmetries
         if shield:
             out.update(patience=patience, swap=config.swap)
     if algorithm == "lacam":
@@ -313,7 +315,7 @@ def _init_worker(config: AlgoConfig, need_policy: bool) -> None:
         torch.set_num_threads(1)
         from .algorithms import load_policy
 
-        _WORKER["policy"] = load_policy(config.checkpoint, config.device, config.precision)
+        _WORKER["policy"] = load_policy(config.checkpoint, config.device, config.precision, config.symmetries)
 
 
 def run_unit(unit: Unit) -> list[dict]:
@@ -454,6 +456,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--patience", type=int, default=None,
                     help="railgun-shield: steps without progress before an agent follows distance preferences "
                          "(0: never; default: the shield's)")
+    ap.add_argument("--symmetries", type=int, choices=(1, 4, 8), default=1,
+                    help="learned policy: average its log-probabilities over this many symmetries of the square "
+                         "(a test-time ensemble; 1: off, the default)")
     ap.add_argument("--chunk", type=int, default=32, help="instances per learned work unit (default 32)")
     ap.add_argument("--published", type=Path, default=None,
                     help="published results folder (default: the published/ folder next to the suite, if any)")
@@ -472,7 +477,7 @@ def main(args: argparse.Namespace) -> int:
         config = AlgoConfig(checkpoint=args.checkpoint, lacam_time=args.lacam_time, seed=args.seed,
                             batch_size=args.batch_size, precision=args.precision, device=args.device,
                             action_mode=args.action_mode, temperature=args.temperature, patience=args.patience,
-                            swap=args.swap, ppo_model=args.ppo_model)
+                            swap=args.swap, ppo_model=args.ppo_model, symmetries=args.symmetries)
         t0 = time.perf_counter()
         info = evaluate(args.suite, algos, args.mode, args.out, config, workers=args.workers,
                         ray_address=args.ray_address, limit_per_cell=args.limit_per_cell, chunk=args.chunk,

@@ -2,7 +2,11 @@
 
 Repeatedly take a few agents out, re-plan each with space-time A* against all other agents' paths (agents
 rest on their goals after their paths end), and keep the new paths when their summed POGEMA cost (arrival
-steps) does not grow. Every kept state is a valid solution, so the refinement can stop at any time.
+steps) does not grow. Every kept state is a valid solution, so the refinement can stop at any time. A round
+is given up as soon as it cannot be kept: each agent's search stops once it can no longer arrive within what the
+agents planned before it left of the subset's cost (or lateness), less the lower bounds of those after it; the
+kept rounds are the same as without the bound, and most rounds are rejected (about 9 in 10 on 64-agent mazes), so
+rounds run 2.2x faster there (`benchmarks/lns_speed.py`).
 
 With a ``deadline_step`` (an episode's ``max_episode_steps``: POGEMA counts an arrival after it as a failure) the
 refinement is horizon-aware: a re-plan is kept when it lowers the subset's summed lateness (steps of arrival past
