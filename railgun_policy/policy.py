@@ -50,27 +50,37 @@ SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default"
 ACTION_MODES = ("sample", "argmax")
 """How `RailgunPolicy.act` picks actions: from the softmax, or the most likely one."""
 
-SHIELD_DEFAULTS = {"mode": "sample", "temperature": 0.3, "patience": 3}
+SHIELD_DEFAULTS = {"mode": "sample", "temperature": 0.3, "patience": 3, "distance_weight": 1.0, "swap_pause": 2}
 """`RailgunPolicy.act` settings used with ``shield=True`` when an argument is left at None (chosen by measurement on
-the POGEMA dev sets, see the README). Unshielded, the defaults are the paper's: ``mode="sample"``, temperature 1."""
+the POGEMA dev sets, see the README). Unshielded, the defaults are the paper's: ``mode="sample"``, temperature 1,
+and none of the shield's additions."""
 
 
 def resolve_act_settings(shield: bool, mode: str | None = None, temperature: float | None = None,
-                         patience: int | None = None) -> tuple[str, float, int]:
-    """``(mode, temperature, patience)`` that `RailgunPolicy.act` runs with for these arguments (None: default)."""
-    if shield:
-        mode = SHIELD_DEFAULTS["mode"] if mode is None else mode
-        temperature = SHIELD_DEFAULTS["temperature"] if temperature is None else temperature
-        patience = SHIELD_DEFAULTS["patience"] if patience is None else patience
-    else:
-        mode, temperature, patience = mode or "sample", 1.0 if temperature is None else temperature, 0
-    if mode not in ACTION_MODES:
-        raise ValueError(f"mode must be one of {ACTION_MODES}, got {mode!r}")
-    if not temperature > 0:
-        raise ValueError(f"temperature must be > 0, got {temperature}")
-    if patience < 0:
-        raise ValueError(f"patience must be >= 0 (0: off), got {patience}")
-    return mode, float(temperature), int(patience)
+                         patience: int | None = None, distance_weight: float | None = None,
+                         swap_pause: int | None = None) -> dict:
+    """The settings `RailgunPolicy.act` runs with for these arguments (None: default), as a dict with keys
+    ``mode``, ``temperature``, ``patience``, ``distance_weight`` and ``swap_pause``."""
+    given = {"mode": mode, "temperature": temperature, "patience": patience, "distance_weight": distance_weight,
+             "swap_pause": swap_pause}
+    base = dict(SHIELD_DEFAULTS) if shield else {"mode": "sample", "temperature": 1.0, "patience": 0,
+                                                  "distance_weight": 0.0, "swap_pause": 0}
+    out = {k: base[k] if v is None else v for k, v in given.items()}
+    if not shield:
+        out.update(patience=0, distance_weight=0.0, swap_pause=0)  # shield-only settings
+    if out["mode"] not in ACTION_MODES:
+        raise ValueError(f"mode must be one of {ACTION_MODES}, got {out['mode']!r}")
+    if not out["temperature"] > 0:
+        raise ValueError(f"temperature must be > 0, got {out['temperature']}")
+    if out["patience"] < 0:
+        raise ValueError(f"patience must be >= 0 (0: off), got {out['patience']}")
+    if not out["distance_weight"] >= 0:
+        raise ValueError(f"distance_weight must be >= 0 (0: off), got {out['distance_weight']}")
+    if out["swap_pause"] < 0:
+        raise ValueError(f"swap_pause must be >= 0 (0: off), got {out['swap_pause']}")
+    out["temperature"], out["distance_weight"] = float(out["temperature"]), float(out["distance_weight"])
+    out["patience"], out["swap_pause"] = int(out["patience"]), int(out["swap_pause"])
+    return out
 
 
 class CheckpointError(ValueError):
@@ -236,10 +246,11 @@ class RailgunPolicy:
         return p / p.sum(axis=1, keepdims=True)
 
     def stepwise(self, shield: bool = True, mode: str | None = None, temperature: float | None = None, seed: int = 0,
-                 patience: int | None = None) -> "StepwisePolicy":
+                 patience: int | None = None, distance_weight: float | None = None,
+                 swap_pause: int | None = None) -> "StepwisePolicy":
         """This policy as a step-wise baseline (``reset()``, ``act(state)``) with fixed settings, e.g. for
         `railgun_env.baselines.run_episode` and ``railgun solve``."""
-        return StepwisePolicy(self.fork(seed), shield, mode, temperature, seed, patience)
+        return StepwisePolicy(self.fork(seed), shield, mode, temperature, seed, patience, distance_weight, swap_pause)
 
     def fork(self, seed: int | None = None) -> "RailgunPolicy":
         """A policy sharing this one's model, feature set and caches with its own episode state (shield
@@ -260,24 +271,32 @@ class RailgunPolicy:
 
     def act(self, state, mode: str | None = None, temperature: float | None = None, shield: bool = True,
             rng: np.random.Generator | None = None, logits: np.ndarray | None = None,
-            patience: int | None = None, swap: bool = True) -> np.ndarray:
+            patience: int | None = None, swap: bool = True, distance_weight: float | None = None,
+            swap_pause: int | None = None) -> np.ndarray:
         """Per-agent actions ``(N,)`` int64.
 
         ``mode="sample"`` draws from the softmax (the shield's preference order is then sampled without
         replacement), ``"argmax"`` takes the most likely action (preferences sorted by probability).
         ``logits`` ``(5, H, W)``: precomputed logits of this state (see `logits` on a list of states).
-        ``patience`` (shield only): an agent whose distance to its goal has not reached a new low for this many
-        steps gets PIBT's distance order as its preferences (ties by the policy's probabilities) until it does;
-        with PIBT's priorities this keeps a stuck agent from waiting forever. 0: the policy's order always.
+        Shield only:
+        ``distance_weight`` w: the preferences come from the policy's probabilities times ``exp(-w * delta)``,
+        delta in {-1, 0, +1} the change of the agent's distance to its goal by the action (0: the policy alone).
+        ``patience``: an agent whose distance to its goal has not reached a new low for this many steps gets
+        PIBT's distance order as its preferences (ties by the policy's probabilities) until it does; with PIBT's
+        priorities this keeps a stuck agent from waiting forever. 0: the policy's order always.
+        ``swap``: lacam3's swap rule inside PIBT, so two agents facing each other in a corridor exchange places
+        instead of pushing each other back and forth.
+        ``swap_pause``: an agent seen going back and forth between two cells off its goal (A, B, A, B) plans the
+        next ``swap_pause`` steps without the swap rule: pushes and swap retreats can otherwise alternate
+        forever in a corridor. 0: never.
         Arguments left at None take `SHIELD_DEFAULTS` when shielded and the paper's settings (sampling at
         temperature 1) when not (`resolve_act_settings`).
-        ``swap`` (shield only): lacam3's swap rule inside PIBT, so two agents facing each other in a corridor
-        exchange places instead of pushing each other back and forth.
         """
-        mode, temperature, patience = resolve_act_settings(shield, mode, temperature, patience)
+        cfg = resolve_act_settings(shield, mode, temperature, patience, distance_weight, swap_pause)
+        mode, patience = cfg["mode"], cfg["patience"]
         rng = rng or self._rng
         s = _as_state(state, self._caches)
-        probs = self.agent_probabilities(s, temperature, logits)
+        probs = self.agent_probabilities(s, cfg["temperature"], logits)
         positions = np.asarray(s.positions, dtype=np.int64)
         if not shield:
             if mode == "argmax":
@@ -285,12 +304,17 @@ class RailgunPolicy:
             u = rng.random((len(probs), 1))
             return np.minimum((probs.cumsum(axis=1) < u).sum(axis=1), NUM_ACTIONS - 1).astype(np.int64)
         goals = np.asarray(s.goals, dtype=np.int64)
+        nbr = self._neighbor_table(s.obstacles)
+        if cfg["distance_weight"] > 0:
+            d = self._move_distances(s, nbr, positions, goals)
+            delta = np.where(np.isfinite(d), np.clip(d - d[:, :1], -1.0, 1.0), 0.0)
+            probs = probs * np.exp(-cfg["distance_weight"] * delta)
         prefs = preferences_from_scores(probs, sample=mode == "sample", rng=rng)
         dist_now = s.distances.distances(goals, positions)
-        nbr = self._neighbor_table(s.obstacles)
         if self._priorities is None or len(self._priorities) != len(positions) or s.t == 0:
             self._priorities = initial_priorities(dist_now, rng)
-            self._progress = {"goals": goals.copy(), "best": dist_now.copy(), "stall": np.zeros(len(goals), np.int64)}
+            self._progress = {"goals": goals.copy(), "best": dist_now.copy(), "stall": np.zeros(len(goals), np.int64),
+                              "history": [], "history_t": -1, "no_swap_until": np.full(len(goals), -1, np.int64)}
         else:
             # an agent reached its goal if it stands on it, or (lifelong) if it was handed a new one
             prog = self._progress
@@ -307,12 +331,32 @@ class RailgunPolicy:
         if s.active is not None:
             # agents already removed (on_target="finish") must not move
             prefs[~np.asarray(s.active)] = np.arange(NUM_ACTIONS)
-        if not swap:
+        swap_mask = np.full(len(positions), bool(swap))
+        if swap and cfg["swap_pause"] > 0:
+            # states without a clock (observations, tuples) count one step per call
+            t = s.t if s.t is not None else self._progress["history_t"] + 1
+            swap_mask &= self._swap_allowed(t, positions, goals, cfg["swap_pause"])
+        if not swap_mask.any():
             _, actions = pibt_step(s.obstacles, positions, prefs, self._priorities, nbr=nbr)
         else:  # lacam3's swap rule needs every agent's cost-to-go
-            _, actions = pibt_step(s.obstacles, positions, prefs, self._priorities, goals=goals, dist=self._agent_fields(s, goals), swap=True,
-                                   nbr=nbr)
+            _, actions = pibt_step(s.obstacles, positions, prefs, self._priorities, goals=goals,
+                                   dist=self._agent_fields(s, goals), swap=swap_mask, nbr=nbr)
         return actions
+
+    def _swap_allowed(self, t: int, positions: np.ndarray, goals: np.ndarray, pause: int) -> np.ndarray:
+        """``(N,)`` bool: agents not paused from the swap rule; an agent whose last four cells were A, B, A, B
+        (A != B, off its goal) is paused for the next ``pause`` steps."""
+        prog = self._progress
+        hist = prog["history"]
+        if prog["history_t"] != t:  # one entry per time step, however often act is called
+            hist.append(positions.copy())
+            del hist[:-4]
+            prog["history_t"] = t
+        if len(hist) == 4 and hist[0].shape == positions.shape:
+            a0, a1, a2, a3 = hist
+            back_and_forth = (a3 == a1).all(1) & (a2 == a0).all(1) & (a3 != a2).any(1) & (a3 != goals).any(1)
+            prog["no_swap_until"][back_and_forth] = t + pause
+        return t >= prog["no_swap_until"]
 
     def _agent_fields(self, s: AgentState, goals: np.ndarray) -> np.ndarray:
         """``(N, H*W)`` cost-to-go of every agent, kept for the episode; only rows whose goal changed are
@@ -330,15 +374,20 @@ class RailgunPolicy:
         return prog["fields"]
 
     @staticmethod
-    def _distance_order(s: AgentState, nbr: np.ndarray, positions: np.ndarray, goals: np.ndarray,
-                        probs: np.ndarray) -> np.ndarray:
-        """Actions by ascending distance of the cell they lead to, ties by descending probability, blocked last."""
+    def _move_distances(s: AgentState, nbr: np.ndarray, positions: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """``(K, 5)`` float: each agent's distance to its goal after each action, inf where the move is blocked."""
         w = s.obstacles.shape[1]
         nxt = nbr[positions[:, 0] * w + positions[:, 1]]  # (K, 5) flat cells, -1 blocked
         safe = np.where(nxt >= 0, nxt, 0)
         cells = np.stack([safe // w, safe % w], axis=2).reshape(-1, 2)
         d = s.distances.distances(np.repeat(goals, NUM_ACTIONS, axis=0), cells).reshape(-1, NUM_ACTIONS)
-        key = np.where(nxt >= 0, d.astype(np.float64), np.inf) + 0.5 * (1.0 - probs)
+        return np.where(nxt >= 0, d.astype(np.float64), np.inf)
+
+    @classmethod
+    def _distance_order(cls, s: AgentState, nbr: np.ndarray, positions: np.ndarray, goals: np.ndarray,
+                        probs: np.ndarray) -> np.ndarray:
+        """Actions by ascending distance of the cell they lead to, ties by descending probability, blocked last."""
+        key = cls._move_distances(s, nbr, positions, goals) + 0.5 * (1.0 - probs)
         return np.argsort(key, axis=1, kind="stable").astype(np.int64)
 
     def _neighbor_table(self, obstacles: np.ndarray) -> np.ndarray:
@@ -353,16 +402,18 @@ class StepwisePolicy:
     stream restarts from the seed), ``act(state) -> (N,)`` actions."""
 
     def __init__(self, policy: RailgunPolicy, shield: bool, mode: str | None, temperature: float | None, seed: int,
-                 patience: int | None = None) -> None:
+                 patience: int | None = None, distance_weight: float | None = None,
+                 swap_pause: int | None = None) -> None:
         self.policy, self.shield, self.mode, self.temperature, self.seed = policy, shield, mode, temperature, seed
-        self.patience = patience
+        self.patience, self.distance_weight, self.swap_pause = patience, distance_weight, swap_pause
 
     def reset(self, seed: int | None = None) -> None:
         self.policy.reset(seed=self.seed if seed is None else seed)
 
     def act(self, state) -> np.ndarray:
         return self.policy.act(state, mode=self.mode, temperature=self.temperature, shield=self.shield,
-                               patience=self.patience)
+                               patience=self.patience, distance_weight=self.distance_weight,
+                               swap_pause=self.swap_pause)
 
 
 # ---------------------------------------------------------------------------------------- checkpoint files

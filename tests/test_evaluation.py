@@ -119,9 +119,10 @@ def test_mapf_suite_end_to_end(suite, checkpoint, tmp_path):
             assert k in r, k
         assert r["mode"] == "mapf" and r["ep_length"] <= r["max_episode_steps"]
         if r["algorithm"].startswith("railgun"):
-            mode, temperature, patience = resolve_act_settings(r["algorithm"] == "railgun-shield")
-            assert (r["action_mode"], r["temperature"], r["precision"]) == (mode, temperature, "bf16")
-            assert r.get("patience", 0) == patience
+            act = resolve_act_settings(r["algorithm"] == "railgun-shield")
+            assert (r["action_mode"], r["temperature"], r["precision"]) == (act["mode"], act["temperature"], "bf16")
+            assert r.get("patience", 0) == act["patience"] and r.get("swap_pause", 0) == act["swap_pause"]
+            assert r.get("distance_weight", 0.0) == act["distance_weight"]
     # hand-worked optima: ring 3 + 3 steps; corner and pathfinding: 5 steps for the single agent
     for algo in ("pibt", "lacam", "greedy"):
         ring = _by(recs, algo, "ring")

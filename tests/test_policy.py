@@ -160,13 +160,56 @@ def test_patience_moves_a_policy_that_never_moves(patience):
         pol.act(sim, patience=-1)
 
 
+@pytest.mark.parametrize("weight, moves", [(0.0, False), (9.0, False), (11.0, True)])
+def test_distance_weight_against_a_policy_that_stays(weight, moves):
+    """Hand-worked: the always-stay policy's logits favour waiting by 10 over each move (temperature 1), so with argmax the
+    distance bias exp(-w * change) makes the lowering move win exactly when w > 10; then both agents walk
+    straight to their goals, 5 cells away (makespan 5)."""
+    from railgun_env import Instance, parse_pogema_map
+
+    inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 5]], [[0, 5], [1, 0]])
+    pol = _always_stay_policy()
+    sim = Simulator(inst, collision_system="strict", max_episode_steps=20)
+    while not sim.done:
+        sim.step(pol.act(sim, mode="argmax", temperature=1.0, shield=True, patience=0, distance_weight=weight,
+                         swap_pause=0))
+    m = sim.metrics()
+    if moves:
+        assert m["CSR"] == 1.0 and m["makespan"] == 5 and m["SoC"] == 10
+    else:
+        assert m["CSR"] == 0.0 and (sim.positions == inst.starts).all()
+
+
+def test_swap_pause_marks_agents_going_back_and_forth():
+    """An agent whose last four cells were A, B, A, B off its goal loses the swap rule for the next
+    ``swap_pause`` steps; agents that wait, walk on, or go back and forth onto their goal keep it."""
+    pol = _always_stay_policy()
+    from railgun_env import Instance, parse_pogema_map
+
+    inst = Instance(parse_pogema_map("......\n......\n......\n......"), [[0, 0], [1, 0], [2, 0], [3, 0]],
+                    [[0, 5], [1, 5], [2, 1], [3, 5]])
+    pol.act(Simulator(inst), shield=True)  # starts the episode state
+    goals = inst.goals
+    # agent 0: A B A B; agent 1 waits; agent 2: A B A B with B its goal; agent 3 walks on
+    cells = [[[0, 0], [1, 0], [2, 0], [3, 0]], [[0, 1], [1, 0], [2, 1], [3, 1]],
+             [[0, 0], [1, 0], [2, 0], [3, 2]], [[0, 1], [1, 0], [2, 1], [3, 3]]]
+    allowed = [pol._swap_allowed(t, np.array(c), goals, pause=2) for t, c in enumerate(cells, start=1)]
+    assert allowed[2].all() and allowed[3].tolist() == [False, True, True, True]
+    assert pol._swap_allowed(5, np.array(cells[3]), goals, pause=2).tolist() == [False, True, True, True]
+    assert pol._swap_allowed(6, np.array(cells[3]), goals, pause=2)[0]  # t 4 + pause 2: allowed again
+
+
 def test_act_defaults_shielded_and_unshielded():
     from railgun_policy.policy import SHIELD_DEFAULTS, resolve_act_settings
 
-    assert resolve_act_settings(True) == (SHIELD_DEFAULTS["mode"], SHIELD_DEFAULTS["temperature"], SHIELD_DEFAULTS["patience"])
-    assert resolve_act_settings(False) == ("sample", 1.0, 0)  # the paper's unshielded sampling
-    assert resolve_act_settings(True, "argmax", 0.5, 0) == ("argmax", 0.5, 0)
-    for bad in ({"mode": "greedy"}, {"temperature": 0.0}, {"patience": -2}):
+    assert resolve_act_settings(True) == SHIELD_DEFAULTS
+    # the paper's unshielded sampling, none of the shield's additions
+    assert resolve_act_settings(False, distance_weight=3.0) == {"mode": "sample", "temperature": 1.0, "patience": 0,
+                                                               "distance_weight": 0.0, "swap_pause": 0}
+    assert resolve_act_settings(True, "argmax", 0.5, 0, 2.0, 1) == {"mode": "argmax", "temperature": 0.5, "patience": 0,
+                                                                  "distance_weight": 2.0, "swap_pause": 1}
+    for bad in ({"mode": "greedy"}, {"temperature": 0.0}, {"patience": -2}, {"distance_weight": -1.0},
+                {"swap_pause": -1}):
         with pytest.raises(ValueError):
             resolve_act_settings(True, **bad)
 

@@ -60,7 +60,9 @@ class AlgoConfig:
     U-Net forward pass; ``action_mode``: how the learned policy picks actions, ``"sample"`` (from its softmax; the
     shield's preference order sampled without replacement) or ``"argmax"`` (most likely action; preferences sorted
     by probability); ``temperature``: softmax temperature of the learned policy; ``patience``: the shield's progress
-    fallback (0: off); None: `RailgunPolicy.act`'s defaults (`railgun_policy.policy.resolve_act_settings`); ``swap``: the shield's corridor swap rule; ``precision``: the U-Net's
+    fallback (0: off); ``distance_weight``, ``swap_pause``: the shield's distance bias and swap pause (see
+    `RailgunPolicy.act`); None: `RailgunPolicy.act`'s defaults (`railgun_policy.policy.resolve_act_settings`);
+    ``swap``: the shield's corridor swap rule; ``precision``: the U-Net's
     arithmetic, ``"bf16"`` (bfloat16 autocast with channels-last tensors: 2-3x faster on CPUs with AMX / AVX-512
     BF16, logits rounded to bfloat16) or ``"fp32"``; ``device``: torch device of the policy in the workers
     (None: CUDA when available, else CPU); ``ppo_model``: the SB3 zip of ``ppo-decentralized``
@@ -76,6 +78,8 @@ class AlgoConfig:
     temperature: float | None = None
     patience: int | None = None
     swap: bool = True
+    distance_weight: float | None = None
+    swap_pause: int | None = None
     precision: str = "bf16"
     device: str | None = None
     ppo_model: str | None = None
@@ -90,6 +94,10 @@ class AlgoConfig:
             raise AlgorithmError(f"patience must be >= 0 (0: off), got {self.patience}")
         if self.temperature is not None and self.temperature <= 0:
             raise AlgorithmError(f"temperature must be > 0, got {self.temperature}")
+        if self.distance_weight is not None and not self.distance_weight >= 0:
+            raise AlgorithmError(f"distance_weight must be >= 0 (0: off), got {self.distance_weight}")
+        if self.swap_pause is not None and self.swap_pause < 0:
+            raise AlgorithmError(f"swap_pause must be >= 0 (0: off), got {self.swap_pause}")
         if self.lacam_time <= 0:
             raise AlgorithmError(f"lacam_time must be > 0, got {self.lacam_time}")
         if self.batch_size < 1:
@@ -247,7 +255,8 @@ def run_learned(instances: list[Instance], policy, algorithm: str, mode: str, co
             for ep, lg in zip(eps, logits):
                 t0 = time.perf_counter()
                 actions = ep["view"].act(ep["sim"], mode=config.action_mode, temperature=config.temperature, shield=shield,
-                                         logits=lg, patience=config.patience, swap=config.swap)
+                                         logits=lg, patience=config.patience, swap=config.swap,
+                                         distance_weight=config.distance_weight, swap_pause=config.swap_pause)
                 ep["sim"].step(actions)
                 ep["time"] += time.perf_counter() - t0 + share
         still = []

@@ -70,12 +70,14 @@ def run_settings(algorithm: str, config: AlgoConfig) -> dict:
         from ..policy import resolve_act_settings
 
         shield = algorithm == "railgun-shield"
-        mode, temperature, patience = resolve_act_settings(shield, config.action_mode, config.temperature, config.patience)
-        out.update(precision=config.precision, action_mode=mode, temperature=temperature)
+        act = resolve_act_settings(shield, config.action_mode, config.temperature, config.patience,
+                                   config.distance_weight, config.swap_pause)
+        out.update(precision=config.precision, action_mode=act["mode"], temperature=act["temperature"])
         if config.symmetries != 1:  # (not stored when off, so folders from before the option stay comparable)
             out["symmetries"] = config.symmetries
         if shield:
-            out.update(patience=patience, swap=config.swap)
+            out.update(patience=act["patience"], swap=config.swap, distance_weight=act["distance_weight"],
+                       swap_pause=act["swap_pause"])
     if algorithm == "lacam":
         out["lacam_time"] = config.lacam_time
     if algorithm == "ppo-decentralized":
@@ -456,6 +458,12 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--patience", type=int, default=None,
                     help="railgun-shield: steps without progress before an agent follows distance preferences "
                          "(0: never; default: the shield's)")
+    ap.add_argument("--distance-weight", type=float, default=None,
+                    help="railgun-shield: bias of the preferences toward moves that lower the distance to the goal "
+                         "(probabilities times exp(-w * change); 0: off; default: the shield's)")
+    ap.add_argument("--swap-pause", type=int, default=None,
+                    help="railgun-shield: steps an agent going back and forth plans without the swap rule "
+                         "(0: never; default: the shield's)")
     ap.add_argument("--symmetries", type=int, choices=(1, 4, 8), default=1,
                     help="learned policy: average its log-probabilities over this many symmetries of the square "
                          "(a test-time ensemble; 1: off, the default)")
@@ -477,7 +485,8 @@ def main(args: argparse.Namespace) -> int:
         config = AlgoConfig(checkpoint=args.checkpoint, lacam_time=args.lacam_time, seed=args.seed,
                             batch_size=args.batch_size, precision=args.precision, device=args.device,
                             action_mode=args.action_mode, temperature=args.temperature, patience=args.patience,
-                            swap=args.swap, ppo_model=args.ppo_model, symmetries=args.symmetries)
+                            swap=args.swap, ppo_model=args.ppo_model, symmetries=args.symmetries,
+                            distance_weight=args.distance_weight, swap_pause=args.swap_pause)
         t0 = time.perf_counter()
         info = evaluate(args.suite, algos, args.mode, args.out, config, workers=args.workers,
                         ray_address=args.ray_address, limit_per_cell=args.limit_per_cell, chunk=args.chunk,

@@ -147,7 +147,7 @@ class _Search:
         self.who = np.empty(n, dtype=np.int32)
         self.where = np.empty(n, dtype=np.int32)
         self.stats = np.zeros(2, dtype=np.int64)
-        self.swap, self.runs, self.restart_rate = bool(swap), int(pibt_runs), float(restart_rate)
+        self.swap, self.runs, self.restart_rate = np.full(n, bool(swap)), int(pibt_runs), float(restart_rate)
 
         d0 = self.dist[np.arange(n), C0].astype(np.float64)
         pri0 = (d0 + rng.random(n)) / (d0.max(initial=0.0) + 1.0)

@@ -155,7 +155,7 @@ def _prepare(i, cur, prefs, nxt, nbr, deg, dist, goal_cell, swap, occ_now, cands
     for j in range(k, 5):
         cands[i, j] = -1
     swap_with[i] = -1
-    if swap and k > 1:
+    if swap[i] and k > 1:
         sa = _swap_agent(i, cur, nxt, cands, dist, nbr, deg, occ_now, goal_cell)
         if sa >= 0:
             swap_with[i] = sa
@@ -245,7 +245,7 @@ def pibt_core(cur, prefs, order, nxt, nbr, deg, dist, goal_cell, swap, stop_on_f
         nbr, deg: neighbour table ``(V, 5)`` and degrees ``(V,)`` (see `neighbor_table`).
         dist: ``(N, V)`` cost-to-go per agent (used by the swap rule only; any ``(1, 1)`` array otherwise).
         goal_cell: ``(N,)`` goal cells (swap rule only).
-        swap: use lacam3's swap rule.
+        swap: ``(N,)`` bool, whether each agent applies lacam3's swap rule.
         stop_on_failure: return as soon as an agent at the top level fails (LaCAM: the configuration is
             then invalid because a fixed agent moves into a cell that cannot be vacated).
         occ_now, occ_next: ``(V,)`` scratch, -1 filled; ``occ_now`` holds the agent at each current cell.
@@ -377,7 +377,7 @@ def pibt_step(
     fixed: np.ndarray | None = None,
     goals: np.ndarray | None = None,
     dist: np.ndarray | None = None,
-    swap: bool = False,
+    swap: bool | np.ndarray = False,
     nbr: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One collision-free PIBT step (the policy shield's entry point).
@@ -389,7 +389,8 @@ def pibt_step(
         priorities: ``(N,)`` float; higher plans first.
         fixed: optional ``(N, 2)`` next cells to impose (rows of -1 = free); must be neighbours or stays.
         goals, dist: ``(N, 2)`` goals and ``(N, H, W)`` or ``(N, H*W)`` cost-to-go, needed only with ``swap``.
-        swap: apply lacam3's swap rule (meaningful with distance-based preferences).
+        swap: apply lacam3's swap rule (meaningful with distance-based preferences); a ``(N,)`` bool array
+            applies it for some agents only.
         nbr: a precomputed `neighbor_table` of ``obstacles`` (saves time when called every step).
     Returns ``(next_positions (N, 2) int64, actions (N,) int64)``; no vertex or swap conflicts, every move
     to a free neighbour or a wait. Raises ValueError if the fixed cells conflict among themselves.
@@ -420,9 +421,14 @@ def pibt_step(
         if not ok.all():
             bad = int(np.flatnonzero(sel)[np.flatnonzero(~ok)[0]])
             raise ValueError(f"fixed next cell of agent {bad} is not a free neighbour of its cell")
-    if swap:
+    swap_mask = np.asarray(swap, dtype=np.bool_)
+    if swap_mask.ndim == 0:
+        swap_mask = np.full(n, bool(swap_mask))
+    if swap_mask.shape != (n,):
+        raise ValueError(f"swap must be a bool or an ({n},) bool array, got shape {swap_mask.shape}")
+    if swap_mask.any():
         if goals is None or dist is None:
-            raise ValueError("swap=True needs goals and dist")
+            raise ValueError("the swap rule needs goals and dist")
         g = np.asarray(goals, dtype=np.int64).reshape(n, 2)
         goal_cell = (g[:, 0] * w + g[:, 1]).astype(np.int32)
         dist_arr = np.ascontiguousarray(np.asarray(dist, dtype=np.int32).reshape(n, h * w))
@@ -430,7 +436,7 @@ def pibt_step(
         goal_cell = np.full(n, -1, dtype=np.int32)
         dist_arr = np.zeros((1, 1), dtype=np.int32)
     nxt = np.empty(n, dtype=np.int32)
-    ok = _pibt_step_kernel(cur, prefs, order, fix, nbr, degrees(nbr), dist_arr, goal_cell, bool(swap), nxt)
+    ok = _pibt_step_kernel(cur, prefs, order, fix, nbr, degrees(nbr), dist_arr, goal_cell, swap_mask, nxt)
     if not ok and fixed is not None:
         # with fixed agents a failure may leave a conflict: report it instead of returning it
         if (nxt < 0).any() or len(np.unique(nxt)) < n:
@@ -510,7 +516,7 @@ class PIBTPolicy:
         distance_preferences_kernel(cur, self._nbr, dist, self.rng.random((n, 5)), prefs)
         nxt = np.empty(n, dtype=np.int32)
         _pibt_step_kernel(cur, prefs, priority_order(self.priorities), np.full(n, -1, dtype=np.int32), self._nbr, self._deg,
-                          dist, goal_cell, self.swap, nxt)
+                          dist, goal_cell, np.full(n, self.swap), nxt)
         cur64, nxt64 = cur.astype(np.int64), nxt.astype(np.int64)
         return actions_from_moves(np.stack([cur64 // w, cur64 % w], axis=1), np.stack([nxt64 // w, nxt64 % w], axis=1))
 
