@@ -18,7 +18,9 @@ class DatasetPreset:
     ``node_limit`` high-level nodes, ``expert_options`` for `railgun_policy.planners.lacam.LaCAM` (e.g.
     ``refine_turns``, a count of refinement turns after the first solution) and ``time_limit`` seconds.
     A budget that ends by nodes or turns (with a generous time limit as a safety net) makes generation
-    deterministic (`deterministic`); a pure time budget depends on the machine's speed.
+    deterministic (`deterministic`) as long as no instance reaches the safety limit (on the first 9 maps of
+    ``paper``, one 128-agent instance of 1,143 took 9.6 s of its 10 s once and ran out the next time); a pure
+    time budget depends on the machine's speed. Each instance's solve time is stored in its shard.
     ``max_horizon`` caps the stored solution length (longer solutions count as failures).
     """
 
