@@ -102,16 +102,7 @@ def _check_state(obstacles, positions, goals, active) -> tuple[np.ndarray, np.nd
     gl = _as_cells(goals, "goals")
     if gl.shape != pos.shape:
         raise FeatureError(f"{pos.shape[0]} positions but {gl.shape[0]} goals")
-    h, w = obs.shape
-    for what, cells in (("position", pos), ("goal", gl)):
-        bad = (cells[:, 0] < 0) | (cells[:, 0] >= h) | (cells[:, 1] < 0) | (cells[:, 1] >= w)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise FeatureError(f"{what} of agent {i} at {cells[i].tolist()} is outside the {h}x{w} map")
-        on_obs = obs[cells[:, 0], cells[:, 1]]
-        if on_obs.any():
-            i = int(np.flatnonzero(on_obs)[0])
-            raise FeatureError(f"{what} of agent {i} at {cells[i].tolist()} is on an obstacle")
+    _check_cells(obs[None], np.zeros(pos.shape[0], np.int64), pos, gl)
     if active is None:
         act = np.ones(pos.shape[0], dtype=bool)
     else:
@@ -119,6 +110,29 @@ def _check_state(obstacles, positions, goals, active) -> tuple[np.ndarray, np.nd
         if act.shape != (pos.shape[0],):
             raise FeatureError(f"active must have shape ({pos.shape[0]},), got {act.shape}")
     return obs, pos, gl, act
+
+
+def _check_cells(obs: np.ndarray, batch: np.ndarray, positions: np.ndarray, goals: np.ndarray) -> None:
+    """Agents' cells and goals must lie on the map and off obstacles: ``obs (B, H, W)``, agent k in state
+    ``batch[k]`` (the state is named in the error when there are several)."""
+    nb, h, w = obs.shape
+    for what, cells in (("position", positions), ("goal", goals)):
+        bad = (cells[:, 0] < 0) | (cells[:, 0] >= h) | (cells[:, 1] < 0) | (cells[:, 1] >= w)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise FeatureError(f"{what} of agent {i} at {cells[i].tolist()} is outside the {h}x{w} map")
+        on_obs = obs[batch, cells[:, 0], cells[:, 1]]
+        if on_obs.any():
+            i = int(np.flatnonzero(on_obs)[0])
+            state = f" (state {int(batch[i])})" if nb > 1 else ""
+            raise FeatureError(f"{what} of agent {i}{state} at {cells[i].tolist()} is on an obstacle")
+
+
+def _block_obstacle_moves(costs: np.ndarray, obs: np.ndarray, batch: np.ndarray, positions: np.ndarray) -> None:
+    """Set the costs ``(K, 5)`` of moves into obstacles to `UNREACHABLE` in place (``obs (B, H, W)``): they are
+    never improvements, whatever the caller's fields hold there."""
+    rr, cc, _ = _neighbour_cells(obs.shape[1:], positions)
+    costs[:, 1:][obs[batch[:, None], rr[:, 1:], cc[:, 1:]]] = UNREACHABLE
 
 
 def _as_cells(value, what: str) -> np.ndarray:
@@ -204,9 +218,7 @@ def _costs_for(obs, pos, gl, distances, costs) -> np.ndarray:
         c = neighbour_costs(distances, pos, gl)
     else:
         raise FeatureError("give either distances (fields or a DistanceCache) or precomputed costs (N, 5)")
-    # moves into obstacles are never improvements, whatever the caller's fields hold there
-    rr, cc, _ = _neighbour_cells(obs.shape, pos)
-    c[:, 1:][obs[rr[:, 1:], cc[:, 1:]]] = UNREACHABLE
+    _block_obstacle_moves(c, obs[None], np.zeros(pos.shape[0], np.int64), pos)
     return c
 
 
@@ -286,16 +298,20 @@ class FeatureSet:
         """The ``(C, H, W)`` float32 features of one state (see the module docstring for the inputs)."""
         obs, pos, gl, act = _check_state(obstacles, positions, goals, active)
         c = _costs_for(obs, pos, gl, distances, costs)
-        shape = (self.num_channels,) + obs.shape
-        if out is None:
-            out = np.zeros(shape, dtype=np.float32)
-        else:
-            if out.shape != shape or out.dtype != np.float32:
-                raise FeatureError(f"out must be float32 of shape {shape}, got {out.dtype} {out.shape}")
-            out[...] = 0.0
         idx = np.flatnonzero(act)
         agents = _Agents(np.zeros(idx.size, np.int64), pos[idx], gl[idx], c[idx], idx, np.full(idx.size, pos.shape[0]))
+        out = self._output(out, (self.num_channels,) + obs.shape)
         self.builder(out[None], obs[None], agents)
+        return out
+
+    @staticmethod
+    def _output(out: np.ndarray | None, shape: tuple) -> np.ndarray:
+        """``out`` zeroed (after checking it is float32 of ``shape``), or a new zero array of ``shape``."""
+        if out is None:
+            return np.zeros(shape, dtype=np.float32)
+        if out.shape != shape or out.dtype != np.float32:
+            raise FeatureError(f"out must be float32 of shape {shape}, got {out.dtype} {out.shape}")
+        out[...] = 0.0
         return out
 
     def build_flat(
@@ -327,25 +343,10 @@ class FeatureSet:
                                f"agents; got {gl.shape[0]}, {bi.shape[0]}, {ix.shape[0]}, {ct.shape[0]} and {c.shape}")
         if k and (bi.min() < 0 or bi.max() >= nb):
             raise FeatureError(f"batch indices must be in 0..{nb - 1}")
-        for what, cells in (("position", pos), ("goal", gl)):
-            bad = (cells[:, 0] < 0) | (cells[:, 0] >= h) | (cells[:, 1] < 0) | (cells[:, 1] >= w)
-            if bad.any():
-                i = int(np.flatnonzero(bad)[0])
-                raise FeatureError(f"{what} of agent {i} at {cells[i].tolist()} is outside the {h}x{w} map")
-            on_obs = obs[bi, cells[:, 0], cells[:, 1]]
-            if on_obs.any():
-                i = int(np.flatnonzero(on_obs)[0])
-                raise FeatureError(f"{what} of agent {i} (state {int(bi[i])}) at {cells[i].tolist()} is on an obstacle")
+        _check_cells(obs, bi, pos, gl)
         c = c.astype(np.int64)
-        rr, cc, _ = _neighbour_cells((h, w), pos)
-        c[:, 1:][obs[bi[:, None], rr[:, 1:], cc[:, 1:]]] = UNREACHABLE
-        shape = (nb, self.num_channels, h, w)
-        if out is None:
-            out = np.zeros(shape, dtype=np.float32)
-        else:
-            if out.shape != shape or out.dtype != np.float32:
-                raise FeatureError(f"out must be float32 of shape {shape}, got {out.dtype} {out.shape}")
-            out[...] = 0.0
+        _block_obstacle_moves(c, obs, bi, pos)
+        out = self._output(out, (nb, self.num_channels, h, w))
         self.builder(out, obs, _Agents(bi, pos, gl, c, ix, ct))
         return out
 
