@@ -83,6 +83,12 @@ def resolve_act_settings(shield: bool, mode: str | None = None, temperature: flo
     return out
 
 
+def _log_softmax(logits: np.ndarray) -> np.ndarray:
+    """Log-probabilities over the action axis (axis 0) of ``(5, H, W)`` logits."""
+    shifted = logits - logits.max(axis=0, keepdims=True)
+    return shifted - np.log(np.exp(shifted).sum(axis=0, keepdims=True))
+
+
 class CheckpointError(ValueError):
     """A checkpoint folder that is missing, corrupt, or does not match this package."""
 
@@ -196,13 +202,9 @@ class RailgunPolicy:
             for b in range(len(feats)):
                 acc = np.zeros((NUM_ACTIONS,) + feats[b].shape[1:], dtype=np.float64)
                 for sym in range(k):
-                    lg = outs[b * k + sym].astype(np.float64)
-                    lg = lg - lg.max(axis=0, keepdims=True)
-                    lg = lg - np.log(np.exp(lg).sum(axis=0, keepdims=True))
+                    lg = _log_softmax(outs[b * k + sym].astype(np.float64))
                     acc += transform_logits(lg, inverse_symmetry(sym)) if sym else lg
-                acc /= k
-                acc -= acc.max(axis=0, keepdims=True)
-                crops.append((acc - np.log(np.exp(acc).sum(axis=0, keepdims=True))).astype(np.float32))
+                crops.append(_log_softmax(acc / k).astype(np.float32))
         return crops if isinstance(state, list) else crops[0]
 
     def _forward(self, feats: list[np.ndarray]) -> list[np.ndarray]:
@@ -305,9 +307,10 @@ class RailgunPolicy:
             return np.minimum((probs.cumsum(axis=1) < u).sum(axis=1), NUM_ACTIONS - 1).astype(np.int64)
         goals = np.asarray(s.goals, dtype=np.int64)
         nbr = self._neighbor_table(s.obstacles)
+        # each agent's distance to its goal after each action (for the distance bias and the progress fallback)
+        move_dist = self._move_distances(s, nbr, positions, goals) if cfg["distance_weight"] > 0 or patience > 0 else None
         if cfg["distance_weight"] > 0:
-            d = self._move_distances(s, nbr, positions, goals)
-            delta = np.where(np.isfinite(d), np.clip(d - d[:, :1], -1.0, 1.0), 0.0)
+            delta = np.where(np.isfinite(move_dist), np.clip(move_dist - move_dist[:, :1], -1.0, 1.0), 0.0)
             probs = probs * np.exp(-cfg["distance_weight"] * delta)
         prefs = preferences_from_scores(probs, sample=mode == "sample", rng=rng)
         dist_now = s.distances.distances(goals, positions)
@@ -327,7 +330,9 @@ class RailgunPolicy:
         if patience > 0:
             stuck = np.flatnonzero(self._progress["stall"] >= patience)
             if len(stuck):
-                prefs[stuck] = self._distance_order(s, nbr, positions[stuck], goals[stuck], probs[stuck])
+                # actions by ascending distance of the cell they lead to, ties by probability, blocked last
+                key = move_dist[stuck] + 0.5 * (1.0 - probs[stuck])
+                prefs[stuck] = np.argsort(key, axis=1, kind="stable")
         if s.active is not None:
             # agents already removed (on_target="finish") must not move
             prefs[~np.asarray(s.active)] = np.arange(NUM_ACTIONS)
@@ -352,7 +357,7 @@ class RailgunPolicy:
             hist.append(positions.copy())
             del hist[:-4]
             prog["history_t"] = t
-        if len(hist) == 4 and hist[0].shape == positions.shape:
+        if len(hist) == 4:  # (a new episode, or a new number of agents, starts a new history)
             a0, a1, a2, a3 = hist
             back_and_forth = (a3 == a1).all(1) & (a2 == a0).all(1) & (a3 != a2).any(1) & (a3 != goals).any(1)
             prog["no_swap_until"][back_and_forth] = t + pause
@@ -382,13 +387,6 @@ class RailgunPolicy:
         cells = np.stack([safe // w, safe % w], axis=2).reshape(-1, 2)
         d = s.distances.distances(np.repeat(goals, NUM_ACTIONS, axis=0), cells).reshape(-1, NUM_ACTIONS)
         return np.where(nxt >= 0, d.astype(np.float64), np.inf)
-
-    @classmethod
-    def _distance_order(cls, s: AgentState, nbr: np.ndarray, positions: np.ndarray, goals: np.ndarray,
-                        probs: np.ndarray) -> np.ndarray:
-        """Actions by ascending distance of the cell they lead to, ties by descending probability, blocked last."""
-        key = cls._move_distances(s, nbr, positions, goals) + 0.5 * (1.0 - probs)
-        return np.argsort(key, axis=1, kind="stable").astype(np.int64)
 
     def _neighbor_table(self, obstacles: np.ndarray) -> np.ndarray:
         key = (obstacles.shape, np.ascontiguousarray(obstacles).tobytes())

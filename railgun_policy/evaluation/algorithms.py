@@ -34,7 +34,7 @@ import numpy as np
 
 from railgun_env import Instance, Simulator
 
-from ..policy import ACTION_MODES
+from ..policy import ACTION_MODES, SYMMETRY_ENSEMBLES, resolve_act_settings
 
 ALGORITHMS = ("railgun-shield", "railgun", "pibt", "lacam", "greedy", "ppo-decentralized")
 LEARNED = ("railgun-shield", "railgun")
@@ -90,20 +90,14 @@ class AlgoConfig:
             raise AlgorithmError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
         if self.action_mode is not None and self.action_mode not in ACTION_MODES:
             raise AlgorithmError(f"action_mode must be one of {ACTION_MODES}, got {self.action_mode!r}")
-        if self.patience is not None and self.patience < 0:
-            raise AlgorithmError(f"patience must be >= 0 (0: off), got {self.patience}")
-        if self.temperature is not None and self.temperature <= 0:
-            raise AlgorithmError(f"temperature must be > 0, got {self.temperature}")
-        if self.distance_weight is not None and not self.distance_weight >= 0:
-            raise AlgorithmError(f"distance_weight must be >= 0 (0: off), got {self.distance_weight}")
-        if self.swap_pause is not None and self.swap_pause < 0:
-            raise AlgorithmError(f"swap_pause must be >= 0 (0: off), got {self.swap_pause}")
+        try:  # the policy's own checks of its settings (their errors name the setting)
+            resolve_act_settings(True, None, self.temperature, self.patience, self.distance_weight, self.swap_pause)
+        except ValueError as exc:
+            raise AlgorithmError(str(exc)) from None
         if self.lacam_time <= 0:
             raise AlgorithmError(f"lacam_time must be > 0, got {self.lacam_time}")
         if self.batch_size < 1:
             raise AlgorithmError(f"batch_size must be >= 1, got {self.batch_size}")
-        from ..policy import SYMMETRY_ENSEMBLES
-
         if self.symmetries not in SYMMETRY_ENSEMBLES:
             raise AlgorithmError(f"symmetries must be one of {SYMMETRY_ENSEMBLES}, got {self.symmetries!r}")
 

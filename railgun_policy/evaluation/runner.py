@@ -36,7 +36,7 @@ from typing import Iterable, Iterator
 from railgun_env import Instance, iter_pogema_instances
 from railgun_env.instance import InstanceError, find_maps_file
 
-from ..policy import padded_shape
+from ..policy import SYMMETRY_ENSEMBLES, padded_shape, resolve_act_settings
 from .algorithms import (
     ACTION_MODES,
     ALGORITHMS,
@@ -67,8 +67,6 @@ def run_settings(algorithm: str, config: AlgoConfig) -> dict:
     out: dict = {"algo_seed": config.seed}
     if algorithm in LEARNED:
         out["checkpoint"] = str(Path(config.checkpoint).resolve()) if config.checkpoint else "shipped"
-        from ..policy import resolve_act_settings
-
         shield = algorithm == "railgun-shield"
         act = resolve_act_settings(shield, config.action_mode, config.temperature, config.patience,
                                    config.distance_weight, config.swap_pause)
@@ -464,7 +462,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--swap-pause", type=int, default=None,
                     help="railgun-shield: steps an agent going back and forth plans without the swap rule "
                          "(0: never; default: the shield's)")
-    ap.add_argument("--symmetries", type=int, choices=(1, 4, 8), default=1,
+    ap.add_argument("--symmetries", type=int, choices=SYMMETRY_ENSEMBLES, default=1,
                     help="learned policy: average its log-probabilities over this many symmetries of the square "
                          "(a test-time ensemble; 1: off, the default)")
     ap.add_argument("--chunk", type=int, default=32, help="instances per learned work unit (default 32)")

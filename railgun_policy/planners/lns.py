@@ -141,14 +141,15 @@ def space_time_astar(start, goal, dist_row, occ, nbr, stamp, stamp_id, parent, h
 
 @nb.njit(cache=True, nogil=True)
 def lns_round(P, arrival, occ, subset, dist, goal_cell, nbr, stamp, stamp_base, parent, heap, newP, new_arrival,
-              max_expansions, deadline_step, bounded):
+              max_expansions, deadline_step, bounded, lower):
     """Re-plan the agents ``subset`` (in that order) against everyone else. Keeps the new paths (updating
     ``P``, ``arrival``, ``occ``) when (summed lateness past ``deadline_step``, summed cost) of the subset does
     not grow lexicographically (``deadline_step`` < 0: no deadline, cost only); returns whether it did.
     ``stamp_base``: a fresh stamp id base (ids ``stamp_base .. stamp_base + len(subset) - 1`` are used).
     With ``bounded`` each search stops once its agent can no longer arrive early enough for the round to be
     kept (the lateness or cost left over by the agents planned before it, less the lower bounds of those
-    after it): rounds that would be rejected end early, and kept rounds are the same as without the bound."""
+    after it; ``lower`` ``(N,)``: each agent's cost lower bound, max(distance from its start, 1)): rounds that
+    would be rejected end early, and kept rounds are the same as without the bound."""
     hz1 = P.shape[0]
     k = subset.shape[0]
     old = 0
@@ -159,7 +160,7 @@ def lns_round(P, arrival, occ, subset, dist, goal_cell, nbr, stamp, stamp_base, 
         old += max(a0, 1)
         if deadline_step >= 0:
             old_late += max(a0 - deadline_step, 0)
-        rest_lower += max(np.int64(dist[subset[s], P[0, subset[s]]]), 1)
+        rest_lower += lower[subset[s]]
     for s in range(k):
         _set_path(occ, P, subset[s], -1)
     ok = True
@@ -169,7 +170,7 @@ def lns_round(P, arrival, occ, subset, dist, goal_cell, nbr, stamp, stamp_base, 
     unbounded = np.int64(1 << 62)
     for s in range(k):
         i = subset[s]
-        rest_lower -= max(np.int64(dist[i, P[0, i]]), 1)
+        rest_lower -= lower[i]
         limit = unbounded
         if bounded:
             if old_late > 0:  # the subset's lateness must not grow: what the agents before left of it
@@ -258,7 +259,7 @@ class LNSRefiner:
         self.stamp_id = 1
         self.rounds = 0
         self.accepted = 0
-        self.lower = np.maximum(dist[np.arange(self.n), cells[0]], 1)
+        self.lower = np.maximum(dist[np.arange(self.n), cells[0]], 1).astype(np.int64)
         self.deadline_step = -1 if deadline_step is None else int(deadline_step)
         self.bounded = bool(bounded)
 
@@ -313,7 +314,7 @@ class LNSRefiner:
         ok = lns_round(self.P, self.arrival, self.occ, subset, self.dist, self.goal_cell, self.nbr, self.stamp,
                        self.stamp_id, self.parent, self.heap, self.newP, self.new_arrival,
                        self.max_expansions if max_expansions is None else int(max_expansions), self.deadline_step,
-                       self.bounded)
+                       self.bounded, self.lower)
         self.stamp_id += len(subset)
         self.rounds += 1
         self.accepted += int(ok)
