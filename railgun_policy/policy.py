@@ -50,7 +50,8 @@ SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default"
 ACTION_MODES = ("sample", "argmax")
 """How `RailgunPolicy.act` picks actions: from the softmax, or the most likely one."""
 
-SHIELD_DEFAULTS = {"mode": "sample", "temperature": 0.3, "patience": 3, "distance_weight": 1.0, "swap_pause": 2}
+SHIELD_DEFAULTS = {"mode": "sample", "temperature": 0.3, "patience": 3, "distance_weight": 1.0, "swap_pause": 2,
+                   "step_aside": True}
 """`RailgunPolicy.act` settings used with ``shield=True`` when an argument is left at None (chosen by measurement on
 the POGEMA dev sets, see the README). Unshielded, the defaults are the paper's: ``mode="sample"``, temperature 1,
 and none of the shield's additions."""
@@ -58,16 +59,17 @@ and none of the shield's additions."""
 
 def resolve_act_settings(shield: bool, mode: str | None = None, temperature: float | None = None,
                          patience: int | None = None, distance_weight: float | None = None,
-                         swap_pause: int | None = None) -> dict:
+                         swap_pause: int | None = None, step_aside: bool | None = None) -> dict:
     """The settings `RailgunPolicy.act` runs with for these arguments (None: default), as a dict with keys
-    ``mode``, ``temperature``, ``patience``, ``distance_weight`` and ``swap_pause``."""
+    ``mode``, ``temperature``, ``patience``, ``distance_weight``, ``swap_pause`` and ``step_aside``."""
     given = {"mode": mode, "temperature": temperature, "patience": patience, "distance_weight": distance_weight,
-             "swap_pause": swap_pause}
-    base = dict(SHIELD_DEFAULTS) if shield else {"mode": "sample", "temperature": 1.0, "patience": 0,
-                                                  "distance_weight": 0.0, "swap_pause": 0}
+             "swap_pause": swap_pause, "step_aside": step_aside}
+    unshielded = {"mode": "sample", "temperature": 1.0, "patience": 0, "distance_weight": 0.0, "swap_pause": 0,
+                  "step_aside": False}
+    base = dict(SHIELD_DEFAULTS) if shield else unshielded
     out = {k: base[k] if v is None else v for k, v in given.items()}
-    if not shield:
-        out.update(patience=0, distance_weight=0.0, swap_pause=0)  # shield-only settings
+    if not shield:  # the shield-only settings
+        out.update({k: unshielded[k] for k in ("patience", "distance_weight", "swap_pause", "step_aside")})
     if out["mode"] not in ACTION_MODES:
         raise ValueError(f"mode must be one of {ACTION_MODES}, got {out['mode']!r}")
     if not out["temperature"] > 0:
@@ -79,7 +81,7 @@ def resolve_act_settings(shield: bool, mode: str | None = None, temperature: flo
     if out["swap_pause"] < 0:
         raise ValueError(f"swap_pause must be >= 0 (0: off), got {out['swap_pause']}")
     out["temperature"], out["distance_weight"] = float(out["temperature"]), float(out["distance_weight"])
-    out["patience"], out["swap_pause"] = int(out["patience"]), int(out["swap_pause"])
+    out["patience"], out["swap_pause"], out["step_aside"] = int(out["patience"]), int(out["swap_pause"]), bool(out["step_aside"])
     return out
 
 
@@ -247,12 +249,11 @@ class RailgunPolicy:
         p = np.exp(logit)
         return p / p.sum(axis=1, keepdims=True)
 
-    def stepwise(self, shield: bool = True, mode: str | None = None, temperature: float | None = None, seed: int = 0,
-                 patience: int | None = None, distance_weight: float | None = None,
-                 swap_pause: int | None = None) -> "StepwisePolicy":
-        """This policy as a step-wise baseline (``reset()``, ``act(state)``) with fixed settings, e.g. for
-        `railgun_env.baselines.run_episode` and ``railgun solve``."""
-        return StepwisePolicy(self.fork(seed), shield, mode, temperature, seed, patience, distance_weight, swap_pause)
+    def stepwise(self, shield: bool = True, seed: int = 0, **settings) -> "StepwisePolicy":
+        """This policy as a step-wise baseline (``reset()``, ``act(state)``) with fixed settings (`act`'s keywords
+        ``mode``, ``temperature``, ``patience``, ``swap``, ``distance_weight``, ``swap_pause``, ``step_aside``),
+        e.g. for `railgun_env.baselines.run_episode` and ``railgun solve``."""
+        return StepwisePolicy(self.fork(seed), shield, seed, **settings)
 
     def fork(self, seed: int | None = None) -> "RailgunPolicy":
         """A policy sharing this one's model, feature set and caches with its own episode state (shield
@@ -274,7 +275,7 @@ class RailgunPolicy:
     def act(self, state, mode: str | None = None, temperature: float | None = None, shield: bool = True,
             rng: np.random.Generator | None = None, logits: np.ndarray | None = None,
             patience: int | None = None, swap: bool = True, distance_weight: float | None = None,
-            swap_pause: int | None = None) -> np.ndarray:
+            swap_pause: int | None = None, step_aside: bool | None = None) -> np.ndarray:
         """Per-agent actions ``(N,)`` int64.
 
         ``mode="sample"`` draws from the softmax (the shield's preference order is then sampled without
@@ -291,10 +292,13 @@ class RailgunPolicy:
         ``swap_pause``: an agent seen going back and forth between two cells off its goal (A, B, A, B) plans the
         next ``swap_pause`` steps without the swap rule: pushes and swap retreats can otherwise alternate
         forever in a corridor. 0: never.
+        ``step_aside``: an agent pushed by a higher-priority one takes, after the moves that bring it closer to
+        its own goal, the moves off its pusher's way (`railgun_policy.planners.pibt_step`'s ``aside``), so it
+        is not pushed along in front of it step after step.
         Arguments left at None take `SHIELD_DEFAULTS` when shielded and the paper's settings (sampling at
         temperature 1) when not (`resolve_act_settings`).
         """
-        cfg = resolve_act_settings(shield, mode, temperature, patience, distance_weight, swap_pause)
+        cfg = resolve_act_settings(shield, mode, temperature, patience, distance_weight, swap_pause, step_aside)
         mode, patience = cfg["mode"], cfg["patience"]
         rng = rng or self._rng
         s = _as_state(state, self._caches)
@@ -341,11 +345,11 @@ class RailgunPolicy:
             # states without a clock (observations, tuples) count one step per call
             t = s.t if s.t is not None else self._progress["history_t"] + 1
             swap_mask &= self._swap_allowed(t, positions, goals, cfg["swap_pause"])
-        if not swap_mask.any():
+        if not swap_mask.any() and not cfg["step_aside"]:
             _, actions = pibt_step(s.obstacles, positions, prefs, self._priorities, nbr=nbr)
-        else:  # lacam3's swap rule needs every agent's cost-to-go
+        else:  # the swap rule and stepping aside need every agent's cost-to-go
             _, actions = pibt_step(s.obstacles, positions, prefs, self._priorities, goals=goals,
-                                   dist=self._agent_fields(s, goals), swap=swap_mask, nbr=nbr)
+                                   dist=self._agent_fields(s, goals), swap=swap_mask, nbr=nbr, aside=cfg["step_aside"])
         return actions
 
     def _swap_allowed(self, t: int, positions: np.ndarray, goals: np.ndarray, pause: int) -> np.ndarray:
@@ -399,19 +403,21 @@ class StepwisePolicy:
     """A `RailgunPolicy` with fixed ``act`` settings: ``reset(seed=None)`` starts an episode (the sampling
     stream restarts from the seed), ``act(state) -> (N,)`` actions."""
 
-    def __init__(self, policy: RailgunPolicy, shield: bool, mode: str | None, temperature: float | None, seed: int,
-                 patience: int | None = None, distance_weight: float | None = None,
-                 swap_pause: int | None = None) -> None:
-        self.policy, self.shield, self.mode, self.temperature, self.seed = policy, shield, mode, temperature, seed
-        self.patience, self.distance_weight, self.swap_pause = patience, distance_weight, swap_pause
+    SETTINGS = ("mode", "temperature", "patience", "swap", "distance_weight", "swap_pause", "step_aside")
+
+    def __init__(self, policy: RailgunPolicy, shield: bool, seed: int, **settings) -> None:
+        unknown = sorted(set(settings) - set(self.SETTINGS))
+        if unknown:
+            raise TypeError(f"unknown act settings {unknown}; choose from {list(self.SETTINGS)}")
+        given = {k: v for k, v in settings.items() if k != "swap"}
+        resolve_act_settings(shield, **given)  # fail now on a bad value, not at the first step
+        self.policy, self.shield, self.seed, self.settings = policy, shield, seed, settings
 
     def reset(self, seed: int | None = None) -> None:
         self.policy.reset(seed=self.seed if seed is None else seed)
 
     def act(self, state) -> np.ndarray:
-        return self.policy.act(state, mode=self.mode, temperature=self.temperature, shield=self.shield,
-                               patience=self.patience, distance_weight=self.distance_weight,
-                               swap_pause=self.swap_pause)
+        return self.policy.act(state, shield=self.shield, **self.settings)
 
 
 # ---------------------------------------------------------------------------------------- checkpoint files

@@ -108,7 +108,7 @@ def test_discover_suite_layouts(suite):
 
 
 def test_mapf_suite_end_to_end(suite, checkpoint, tmp_path):
-    algos = ["pibt", "greedy", "lacam", "railgun-shield", "railgun"]
+    algos = ["pibt", "pibt-aside", "greedy", "lacam", "railgun-shield", "railgun"]
     info = runner.evaluate([suite], algos, "mapf", tmp_path, AlgoConfig(checkpoint=checkpoint, lacam_time=0.2),
                            progress=False)
     recs = runner.read_results(tmp_path / runner.RESULTS_FILE)
@@ -123,15 +123,16 @@ def test_mapf_suite_end_to_end(suite, checkpoint, tmp_path):
             assert (r["action_mode"], r["temperature"], r["precision"]) == (act["mode"], act["temperature"], "bf16")
             assert r.get("patience", 0) == act["patience"] and r.get("swap_pause", 0) == act["swap_pause"]
             assert r.get("distance_weight", 0.0) == act["distance_weight"]
+            assert r.get("step_aside", False) == act["step_aside"]
     # hand-worked optima: ring 3 + 3 steps; corner and pathfinding: 5 steps for the single agent
-    for algo in ("pibt", "lacam", "greedy"):
+    for algo in ("pibt", "pibt-aside", "lacam", "greedy"):
         ring = _by(recs, algo, "ring")
         assert (ring["CSR"], ring["SoC"], ring["makespan"], ring["ep_length"]) == (1.0, 6, 3, 3)
         corner = [r for r in recs if r["algorithm"] == algo and r["map_name"] == "corner"]
         assert sorted((r["set"], r["SoC"], r["makespan"]) for r in corner) == [("01-random", 5, 5), ("06-pathfinding", 5, 5)]
     # the shield makes the learned policy collision-free whatever its weights
     for r in recs:
-        if r["algorithm"] in ("railgun-shield", "pibt", "lacam"):
+        if r["algorithm"] in ("railgun-shield", "pibt", "pibt-aside", "lacam"):
             assert r["a_collisions"] == 0 and r["o_collisions"] == 0
     # an untrained policy does not finish: the episode runs to the limit and agents off goal cost T each
     for r in recs:

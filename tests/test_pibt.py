@@ -64,8 +64,41 @@ def test_distance_preferences_with_swap_collision_free():
         d = np.where(inside, dist[np.arange(n)[:, None], nbrs[..., 0].clip(0, obs.shape[0] - 1),
                                   nbrs[..., 1].clip(0, obs.shape[1] - 1)], 1 << 30).astype(float)
         prefs = np.argsort(d + rng.random(d.shape), axis=1)
-        nxt, _ = pibt_step(obs, pos, prefs, rng.random(n), goals=goals, dist=dist, swap=True)
-        independent_check(obs, pos, nxt)
+        for aside in (False, True):
+            nxt, _ = pibt_step(obs, pos, prefs, rng.random(n), goals=goals, dist=dist, swap=True, aside=aside)
+            independent_check(obs, pos, nxt)
+
+
+@pytest.mark.parametrize("aside", [False, True])
+def test_pushed_agent_steps_aside(aside):
+    """Hand-worked on an open 2x6 map: agent 0 (high priority) at (0,0) heads right to (0,5) and pushes agent 1,
+    which stands on its goal (0,1) and prefers right over down. Plain PIBT: agent 1 moves on right, along the
+    pusher's way. Stepping aside: every move of agent 1 leaves its goal, so it takes the first cell that brings the
+    pusher no closer to (0,5): down to (1,1)."""
+    obs = parse_pogema_map("......\n......").obstacles
+    goals = np.array([[0, 5], [0, 1]])
+    dist = np.stack([distance_field(obs, g) for g in goals])
+    prefs = np.array([[R, W, L, U, D], [W, R, L, D, U]])
+    nxt, act = pibt_step(obs, [[0, 0], [0, 1]], prefs, [1.0, 0.0], dist=dist, aside=aside)
+    assert nxt.tolist() == ([[0, 1], [1, 1]] if aside else [[0, 1], [0, 2]])
+    assert act.tolist() == ([R, D] if aside else [R, R])
+
+
+def test_pushed_agent_keeps_a_move_toward_its_own_goal():
+    """Stepping aside comes after the pushed agent's own progress: agent 1 at (0,1) heading to (0,4) prefers
+    down, but when pushed by agent 0 it first takes right, which brings it closer to its goal (plain PIBT: down)."""
+    obs = parse_pogema_map("......\n......").obstacles
+    goals = np.array([[0, 5], [0, 4]])
+    dist = np.stack([distance_field(obs, g) for g in goals])
+    prefs = np.array([[R, W, L, U, D], [W, D, R, L, U]])
+    nxt, _ = pibt_step(obs, [[0, 0], [0, 1]], prefs, [1.0, 0.0], dist=dist, aside=True)
+    assert nxt.tolist() == [[0, 1], [0, 2]]
+    nxt, _ = pibt_step(obs, [[0, 0], [0, 1]], prefs, [1.0, 0.0], dist=dist, aside=False)
+    assert nxt.tolist() == [[0, 1], [1, 1]]
+    with pytest.raises(ValueError, match="dist"):
+        pibt_step(obs, [[0, 0], [0, 1]], prefs, [1.0, 0.0], aside=True)
+    with pytest.raises(ValueError, match="aside"):
+        pibt_step(obs, [[0, 0], [0, 1]], prefs, [1.0, 0.0], dist=dist, aside=np.ones(3, bool))
 
 
 def test_fixed_agents_are_respected_and_collision_free():

@@ -204,10 +204,10 @@ def test_act_defaults_shielded_and_unshielded():
 
     assert resolve_act_settings(True) == SHIELD_DEFAULTS
     # the paper's unshielded sampling, none of the shield's additions
-    assert resolve_act_settings(False, distance_weight=3.0) == {"mode": "sample", "temperature": 1.0, "patience": 0,
-                                                               "distance_weight": 0.0, "swap_pause": 0}
-    assert resolve_act_settings(True, "argmax", 0.5, 0, 2.0, 1) == {"mode": "argmax", "temperature": 0.5, "patience": 0,
-                                                                  "distance_weight": 2.0, "swap_pause": 1}
+    assert resolve_act_settings(False, distance_weight=3.0, step_aside=True) == {
+        "mode": "sample", "temperature": 1.0, "patience": 0, "distance_weight": 0.0, "swap_pause": 0, "step_aside": False}
+    assert resolve_act_settings(True, "argmax", 0.5, 0, 2.0, 1, False) == {
+        "mode": "argmax", "temperature": 0.5, "patience": 0, "distance_weight": 2.0, "swap_pause": 1, "step_aside": False}
     for bad in ({"mode": "greedy"}, {"temperature": 0.0}, {"patience": -2}, {"distance_weight": -1.0},
                 {"swap_pause": -1}):
         with pytest.raises(ValueError):
@@ -262,3 +262,33 @@ def test_symmetry_ensemble_is_equivariant():
     assert single_err > 1e-3
     with pytest.raises(ValueError, match="symmetries"):
         RailgunPolicy(base.model, base.feature_set.name, "cpu", symmetries=3)
+
+
+def test_step_aside_lets_an_agent_pass_one_that_stands_on_its_goal():
+    """Hand-worked on an open 2x8 map: agent 0 walks from (0,0) to (0,6) (the distance bias, w = 20, outweighs the
+    policy's stay logit); agent 1 stands on its goal (0,2) and, once it has to move, prefers right over left and
+    down (logits stay 10, right 2, left 1). Stepping aside: pushed at step 2, agent 1 goes down to (1,2) (right
+    is on agent 0's way, left is agent 0's cell), comes back at step 3, and agent 0 arrives at step 6: makespan 6,
+    SoC 6 + 3. Without it agent 1 is pushed right in front of agent 0 and they push each other back and forth."""
+    from railgun_env import Instance, parse_pogema_map
+
+    inst = Instance(parse_pogema_map("........\n........"), [[0, 0], [0, 2]], [[0, 6], [0, 2]])
+    pol = RailgunPolicy.from_preset("tiny", device="cpu", seed=0)
+    with torch.no_grad():
+        pol.model.head.weight.zero_()
+        pol.model.head.bias.copy_(torch.tensor([10.0, 0.0, 0.0, 1.0, 2.0]))
+    results = {}
+    for aside in (True, False):
+        pol.reset()
+        sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
+        trace = []
+        while not sim.done:
+            sim.step(pol.act(sim, mode="argmax", temperature=1.0, shield=True, patience=0, distance_weight=20.0,
+                             step_aside=aside))
+            trace.append(sim.positions[1].tolist())
+        results[aside] = (sim.metrics(), trace)
+    m, trace = results[True]
+    assert m["CSR"] == 1.0 and m["makespan"] == 6 and m["SoC"] == 9
+    assert trace[:3] == [[0, 2], [1, 2], [0, 2]]
+    m, trace = results[False]
+    assert m["CSR"] == 0.0 and trace[1] == [0, 3]

@@ -11,6 +11,8 @@ Algorithms (`ALGORITHMS`):
 - ``railgun``: the same policy unshielded; conflicts are resolved by POGEMA's soft collision system, as in
   the RAILGUN paper.
 - ``pibt``: PIBT with distance preferences, step-wise (`PIBTPolicy`), in both modes.
+- ``pibt-aside``: the same with the shield's step-aside rule (pushed agents step off their pusher's way), to
+  tell what the rule gives from what the learned preferences give.
 - ``lacam``: LaCAM* planned once within ``lacam_time`` seconds, its paths replayed in the simulator (a
   solution longer than ``max_episode_steps`` is truncated there, as POGEMA scores it; no solution found:
   the agents wait). MAPF only: for lifelong MAPF it is not applicable and skipped.
@@ -36,7 +38,7 @@ from railgun_env import Instance, Simulator
 
 from ..policy import ACTION_MODES, SYMMETRY_ENSEMBLES, resolve_act_settings
 
-ALGORITHMS = ("railgun-shield", "railgun", "pibt", "lacam", "greedy", "ppo-decentralized")
+ALGORITHMS = ("railgun-shield", "railgun", "pibt", "pibt-aside", "lacam", "greedy", "ppo-decentralized")
 LEARNED = ("railgun-shield", "railgun")
 MAPF_ONLY = ("lacam",)
 
@@ -60,7 +62,8 @@ class AlgoConfig:
     U-Net forward pass; ``action_mode``: how the learned policy picks actions, ``"sample"`` (from its softmax; the
     shield's preference order sampled without replacement) or ``"argmax"`` (most likely action; preferences sorted
     by probability); ``temperature``: softmax temperature of the learned policy; ``patience``: the shield's progress
-    fallback (0: off); ``distance_weight``, ``swap_pause``: the shield's distance bias and swap pause (see
+    fallback (0: off); ``distance_weight``, ``swap_pause``, ``step_aside``: the shield's distance bias, swap pause
+    and step-aside rule (see
     `RailgunPolicy.act`); None: `RailgunPolicy.act`'s defaults (`railgun_policy.policy.resolve_act_settings`);
     ``swap``: the shield's corridor swap rule; ``precision``: the U-Net's
     arithmetic, ``"bf16"`` (bfloat16 autocast with channels-last tensors: 2-3x faster on CPUs with AMX / AVX-512
@@ -80,6 +83,7 @@ class AlgoConfig:
     swap: bool = True
     distance_weight: float | None = None
     swap_pause: int | None = None
+    step_aside: bool | None = None
     precision: str = "bf16"
     device: str | None = None
     ppo_model: str | None = None
@@ -91,7 +95,8 @@ class AlgoConfig:
         if self.action_mode is not None and self.action_mode not in ACTION_MODES:
             raise AlgorithmError(f"action_mode must be one of {ACTION_MODES}, got {self.action_mode!r}")
         try:  # the policy's own checks of its settings (their errors name the setting)
-            resolve_act_settings(True, None, self.temperature, self.patience, self.distance_weight, self.swap_pause)
+            resolve_act_settings(True, None, self.temperature, self.patience, self.distance_weight, self.swap_pause,
+                                 self.step_aside)
         except ValueError as exc:
             raise AlgorithmError(str(exc)) from None
         if self.lacam_time <= 0:
@@ -186,13 +191,14 @@ def run_lacam(instance: Instance, mode: str, time_limit: float, seed: int = 0) -
 
 
 def run_classical(instance: Instance, algorithm: str, mode: str, config: AlgoConfig) -> dict:
-    """One episode of ``pibt``, ``greedy``, ``lacam`` or ``ppo-decentralized``."""
+    """One episode of ``pibt``, ``pibt-aside``, ``greedy``, ``lacam`` or ``ppo-decentralized``."""
     if algorithm == "lacam":
         return run_lacam(instance, mode, config.lacam_time, config.seed)
-    if algorithm == "pibt":
+    if algorithm in ("pibt", "pibt-aside"):
         from ..planners.pibt import PIBTPolicy
 
-        return run_stepwise(instance, PIBTPolicy(config.seed), algorithm, mode, config.seed)
+        policy = PIBTPolicy(config.seed, aside=algorithm == "pibt-aside")
+        return run_stepwise(instance, policy, algorithm, mode, config.seed)
     if algorithm == "greedy":
         from railgun_env.baselines import GreedyPolicy
 
@@ -250,7 +256,8 @@ def run_learned(instances: list[Instance], policy, algorithm: str, mode: str, co
                 t0 = time.perf_counter()
                 actions = ep["view"].act(ep["sim"], mode=config.action_mode, temperature=config.temperature, shield=shield,
                                          logits=lg, patience=config.patience, swap=config.swap,
-                                         distance_weight=config.distance_weight, swap_pause=config.swap_pause)
+                                         distance_weight=config.distance_weight, swap_pause=config.swap_pause,
+                                         step_aside=config.step_aside)
                 ep["sim"].step(actions)
                 ep["time"] += time.perf_counter() - t0 + share
         still = []

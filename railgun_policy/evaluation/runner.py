@@ -69,13 +69,13 @@ def run_settings(algorithm: str, config: AlgoConfig) -> dict:
         out["checkpoint"] = str(Path(config.checkpoint).resolve()) if config.checkpoint else "shipped"
         shield = algorithm == "railgun-shield"
         act = resolve_act_settings(shield, config.action_mode, config.temperature, config.patience,
-                                   config.distance_weight, config.swap_pause)
+                                   config.distance_weight, config.swap_pause, config.step_aside)
         out.update(precision=config.precision, action_mode=act["mode"], temperature=act["temperature"])
         if config.symmetries != 1:  # (not stored when off, so folders from before the option stay comparable)
             out["symmetries"] = config.symmetries
         if shield:
             out.update(patience=act["patience"], swap=config.swap, distance_weight=act["distance_weight"],
-                       swap_pause=act["swap_pause"])
+                       swap_pause=act["swap_pause"], step_aside=act["step_aside"])
     if algorithm == "lacam":
         out["lacam_time"] = config.lacam_time
     if algorithm == "ppo-decentralized":
@@ -462,6 +462,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--swap-pause", type=int, default=None,
                     help="railgun-shield: steps an agent going back and forth plans without the swap rule "
                          "(0: never; default: the shield's)")
+    ap.add_argument("--no-step-aside", dest="step_aside", action="store_const", const=False, default=None,
+                    help="railgun-shield without the step-aside rule (pushed agents keep the policy's order)")
     ap.add_argument("--symmetries", type=int, choices=SYMMETRY_ENSEMBLES, default=1,
                     help="learned policy: average its log-probabilities over this many symmetries of the square "
                          "(a test-time ensemble; 1: off, the default)")
@@ -484,7 +486,8 @@ def main(args: argparse.Namespace) -> int:
                             batch_size=args.batch_size, precision=args.precision, device=args.device,
                             action_mode=args.action_mode, temperature=args.temperature, patience=args.patience,
                             swap=args.swap, ppo_model=args.ppo_model, symmetries=args.symmetries,
-                            distance_weight=args.distance_weight, swap_pause=args.swap_pause)
+                            distance_weight=args.distance_weight, swap_pause=args.swap_pause,
+                            step_aside=args.step_aside)
         t0 = time.perf_counter()
         info = evaluate(args.suite, algos, args.mode, args.out, config, workers=args.workers,
                         ray_address=args.ray_address, limit_per_cell=args.limit_per_cell, chunk=args.chunk,

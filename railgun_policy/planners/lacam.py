@@ -32,7 +32,7 @@ RESTART_RATE = 0.001
 
 
 @nb.njit(cache=True, nogil=True)
-def _successor(cur, order, who, where, nfix, nbr, deg, dist, goal_cell, swap, tie, occ_now, occ_next, cands,
+def _successor(cur, order, who, where, nfix, nbr, deg, dist, goal_cell, swap, aside, tie, occ_now, occ_next, cands,
                swap_with, st_a, st_k, prefs, nxt, best, stats):
     """Generate the successor of configuration ``cur`` under constraints ``who[:nfix] -> where[:nfix]``.
 
@@ -63,7 +63,7 @@ def _successor(cur, order, who, where, nfix, nbr, deg, dist, goal_cell, swap, ti
             occ_next[c] = i
         if ok:
             distance_preferences_kernel(cur, nbr, dist, tie[r], prefs)
-            ok = pibt_core(cur, prefs, order, nxt, nbr, deg, dist, goal_cell, swap, True, occ_now, occ_next, cands,
+            ok = pibt_core(cur, prefs, order, nxt, nbr, deg, dist, goal_cell, swap, aside, True, occ_now, occ_next, cands,
                            swap_with, st_a, st_k)
         if ok:
             cost = 0
@@ -148,6 +148,7 @@ class _Search:
         self.where = np.empty(n, dtype=np.int32)
         self.stats = np.zeros(2, dtype=np.int64)
         self.swap, self.runs, self.restart_rate = np.full(n, bool(swap)), int(pibt_runs), float(restart_rate)
+        self.aside = np.zeros(n, dtype=np.bool_)  # plain PIBT as the generator
 
         d0 = self.dist[np.arange(n), C0].astype(np.float64)
         pri0 = (d0 + rng.random(n)) / (d0.max(initial=0.0) + 1.0)
@@ -201,7 +202,7 @@ class _Search:
             tie = rng.random((self.runs, n, 5))
             best = np.empty(n, dtype=np.int32)
             if not _successor(H.C, H.order, self.who, self.where, depth, nbr, self.deg, self.dist, self.goal_cell,
-                              self.swap, tie, self.occ_now, self.occ_next, self.cands, self.swap_with, self.st_a,
+                              self.swap, self.aside, tie, self.occ_now, self.occ_next, self.cands, self.swap_with, self.st_a,
                               self.st_k, self.prefs, self.nxt, best, self.stats):
                 continue
             key = best.tobytes()

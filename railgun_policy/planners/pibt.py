@@ -2,7 +2,8 @@
 
 `pibt_core` plans one collision-free step for all agents from per-agent preference orders over the five
 actions, agents taken in descending priority, with priority inheritance and backtracking, and optionally
-lacam3's "swap" rule for corridors. It is called by
+lacam3's "swap" rule for corridors, and optionally railgun's step-aside rule (a pushed agent prefers cells
+off its pusher's way once it cannot get closer to its own goal). It is called by
 
 - `PIBTPolicy` (the PIBT baseline; preferences = ascending cost-to-go with a seeded random tie-break),
 - `pibt_step` (the policy shield: preferences from a learned policy's scores, see `preferences_from_scores`),
@@ -166,7 +167,31 @@ def _prepare(i, cur, prefs, nxt, nbr, deg, dist, goal_cell, swap, occ_now, cands
 
 
 @nb.njit(cache=True, nogil=True)
-def _pibt_agent(root, cur, prefs, nxt, nbr, deg, dist, goal_cell, swap, occ_now, occ_next, cands, swap_with, st_a, st_k):
+def _step_aside(j, pusher_dist, own_dist, entered, cands):
+    """Reorder the candidates of agent ``j``, pushed out of cell ``entered`` by an agent with cost-to-go
+    ``pusher_dist``, in three groups, each in j's own order: the cells that bring j closer to its goal, then the
+    cells that bring the pusher no closer to its goal than ``entered`` (off its way), then the rest. A pushed
+    agent that moves on along its pusher's way is pushed again at the next step; one that steps aside lets it
+    pass (plain PIBT keeps j's order; this rule is railgun's, for the shield)."""
+    limit = pusher_dist[entered]
+    own = own_dist[entered]
+    tmp = np.empty(5, dtype=np.int32)
+    k = 0
+    for group in range(3):
+        for a in range(5):
+            c = cands[j, a]
+            if c < 0:
+                continue
+            g = 0 if own_dist[c] < own else (1 if pusher_dist[c] >= limit else 2)
+            if g == group:
+                tmp[k] = c
+                k += 1
+    for a in range(k):
+        cands[j, a] = tmp[a]
+
+
+@nb.njit(cache=True, nogil=True)
+def _pibt_agent(root, cur, prefs, nxt, nbr, deg, dist, goal_cell, swap, aside, occ_now, occ_next, cands, swap_with, st_a, st_k):
     """PIBT for one unplanned agent with priority inheritance (explicit stack instead of recursion).
     Returns whether ``root`` found a next cell without displacing anyone it could not move."""
     _prepare(root, cur, prefs, nxt, nbr, deg, dist, goal_cell, swap, occ_now, cands, swap_with)
@@ -208,6 +233,8 @@ def _pibt_agent(root, cur, prefs, nxt, nbr, deg, dist, goal_cell, swap, occ_now,
             if ak >= 0 and u != cur[i] and nxt[ak] < 0:
                 st_k[top - 1] = k
                 _prepare(ak, cur, prefs, nxt, nbr, deg, dist, goal_cell, swap, occ_now, cands, swap_with)
+                if aside[ak] and swap_with[ak] < 0:
+                    _step_aside(ak, dist[i], dist[ak], u, cands)
                 st_a[top] = ak
                 st_k[top] = 0
                 top += 1
@@ -233,7 +260,7 @@ def _pibt_agent(root, cur, prefs, nxt, nbr, deg, dist, goal_cell, swap, occ_now,
 
 
 @nb.njit(cache=True, nogil=True)
-def pibt_core(cur, prefs, order, nxt, nbr, deg, dist, goal_cell, swap, stop_on_failure, occ_now, occ_next, cands, swap_with, st_a, st_k):
+def pibt_core(cur, prefs, order, nxt, nbr, deg, dist, goal_cell, swap, aside, stop_on_failure, occ_now, occ_next, cands, swap_with, st_a, st_k):
     """Plan one PIBT step. THE PIBT implementation: every caller goes through here.
 
     Args (N agents, V = H*W cells):
@@ -243,9 +270,12 @@ def pibt_core(cur, prefs, order, nxt, nbr, deg, dist, goal_cell, swap, stop_on_f
         nxt: ``(N,)`` int32 in/out: -1 for agents to plan; a cell for agents whose next cell is fixed
             (their ``occ_next`` entries must already be set). On return every agent's next cell.
         nbr, deg: neighbour table ``(V, 5)`` and degrees ``(V,)`` (see `neighbor_table`).
-        dist: ``(N, V)`` cost-to-go per agent (used by the swap rule only; any ``(1, 1)`` array otherwise).
+        dist: ``(N, V)`` cost-to-go per agent (used by the swap rule and stepping aside only; any ``(1, 1)``
+            array otherwise).
         goal_cell: ``(N,)`` goal cells (swap rule only).
         swap: ``(N,)`` bool, whether each agent applies lacam3's swap rule.
+        aside: ``(N,)`` bool, whether each agent, when pushed, reorders its candidates to step aside from its
+            pusher's way (`_step_aside`).
         stop_on_failure: return as soon as an agent at the top level fails (LaCAM: the configuration is
             then invalid because a fixed agent moves into a cell that cannot be vacated).
         occ_now, occ_next: ``(V,)`` scratch, -1 filled; ``occ_now`` holds the agent at each current cell.
@@ -258,7 +288,7 @@ def pibt_core(cur, prefs, order, nxt, nbr, deg, dist, goal_cell, swap, stop_on_f
         i = order[idx]
         if nxt[i] >= 0:
             continue
-        if not _pibt_agent(i, cur, prefs, nxt, nbr, deg, dist, goal_cell, swap, occ_now, occ_next, cands, swap_with, st_a, st_k):
+        if not _pibt_agent(i, cur, prefs, nxt, nbr, deg, dist, goal_cell, swap, aside, occ_now, occ_next, cands, swap_with, st_a, st_k):
             ok = False
             if stop_on_failure:
                 return False
@@ -266,7 +296,7 @@ def pibt_core(cur, prefs, order, nxt, nbr, deg, dist, goal_cell, swap, stop_on_f
 
 
 @nb.njit(cache=True, nogil=True)
-def _pibt_step_kernel(cur, prefs, order, fixed, nbr, deg, dist, goal_cell, swap, nxt):
+def _pibt_step_kernel(cur, prefs, order, fixed, nbr, deg, dist, goal_cell, swap, aside, nxt):
     """Stand-alone step: fresh scratch arrays, fixed agents placed (False if two of them conflict), then
     `pibt_core`. Returns ok."""
     n = cur.shape[0]
@@ -287,7 +317,7 @@ def _pibt_step_kernel(cur, prefs, order, fixed, nbr, deg, dist, goal_cell, swap,
                 return False  # two fixed agents in one cell, or swapping
             nxt[i] = fixed[i]
             occ_next[fixed[i]] = i
-    return pibt_core(cur, prefs, order, nxt, nbr, deg, dist, goal_cell, swap, False, occ_now, occ_next, cands, swap_with, st_a, st_k)
+    return pibt_core(cur, prefs, order, nxt, nbr, deg, dist, goal_cell, swap, aside, False, occ_now, occ_next, cands, swap_with, st_a, st_k)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -369,6 +399,16 @@ def actions_from_moves(positions: np.ndarray, next_positions: np.ndarray) -> np.
     return table[(d[..., 0] + 1) * 3 + (d[..., 1] + 1)]
 
 
+def _agent_mask(value: bool | np.ndarray, n: int, name: str) -> np.ndarray:
+    """A bool or an ``(n,)`` bool array as an ``(n,)`` bool array."""
+    mask = np.asarray(value, dtype=np.bool_)
+    if mask.ndim == 0:
+        mask = np.full(n, bool(mask))
+    if mask.shape != (n,):
+        raise ValueError(f"{name} must be a bool or an ({n},) bool array, got shape {mask.shape}")
+    return mask
+
+
 def pibt_step(
     obstacles: np.ndarray,
     positions: np.ndarray,
@@ -379,6 +419,7 @@ def pibt_step(
     dist: np.ndarray | None = None,
     swap: bool | np.ndarray = False,
     nbr: np.ndarray | None = None,
+    aside: bool | np.ndarray = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One collision-free PIBT step (the policy shield's entry point).
 
@@ -388,10 +429,13 @@ def pibt_step(
         preferences: ``(N, 5)`` action orders (see `preferences_from_scores`).
         priorities: ``(N,)`` float; higher plans first.
         fixed: optional ``(N, 2)`` next cells to impose (rows of -1 = free); must be neighbours or stays.
-        goals, dist: ``(N, 2)`` goals and ``(N, H, W)`` or ``(N, H*W)`` cost-to-go, needed only with ``swap``.
+        goals, dist: ``(N, 2)`` goals and ``(N, H, W)`` or ``(N, H*W)`` cost-to-go, needed only with ``swap``
+            or ``aside``.
         swap: apply lacam3's swap rule (meaningful with distance-based preferences); a ``(N,)`` bool array
             applies it for some agents only.
         nbr: a precomputed `neighbor_table` of ``obstacles`` (saves time when called every step).
+        aside: a pushed agent tries the cells that bring it closer to its goal first, then the cells off its
+            pusher's way, so it steps aside instead of being pushed along (`_step_aside`); bool or ``(N,)``.
     Returns ``(next_positions (N, 2) int64, actions (N,) int64)``; no vertex or swap conflicts, every move
     to a free neighbour or a wait. Raises ValueError if the fixed cells conflict among themselves.
     """
@@ -421,22 +465,20 @@ def pibt_step(
         if not ok.all():
             bad = int(np.flatnonzero(sel)[np.flatnonzero(~ok)[0]])
             raise ValueError(f"fixed next cell of agent {bad} is not a free neighbour of its cell")
-    swap_mask = np.asarray(swap, dtype=np.bool_)
-    if swap_mask.ndim == 0:
-        swap_mask = np.full(n, bool(swap_mask))
-    if swap_mask.shape != (n,):
-        raise ValueError(f"swap must be a bool or an ({n},) bool array, got shape {swap_mask.shape}")
+    swap_mask, aside_mask = _agent_mask(swap, n, "swap"), _agent_mask(aside, n, "aside")
+    goal_cell = np.full(n, -1, dtype=np.int32)
+    dist_arr = np.zeros((1, 1), dtype=np.int32)
     if swap_mask.any():
-        if goals is None or dist is None:
+        if goals is None:
             raise ValueError("the swap rule needs goals and dist")
         g = np.asarray(goals, dtype=np.int64).reshape(n, 2)
         goal_cell = (g[:, 0] * w + g[:, 1]).astype(np.int32)
+    if swap_mask.any() or aside_mask.any():
+        if dist is None:
+            raise ValueError("the swap rule and stepping aside need dist")
         dist_arr = np.ascontiguousarray(np.asarray(dist, dtype=np.int32).reshape(n, h * w))
-    else:
-        goal_cell = np.full(n, -1, dtype=np.int32)
-        dist_arr = np.zeros((1, 1), dtype=np.int32)
     nxt = np.empty(n, dtype=np.int32)
-    ok = _pibt_step_kernel(cur, prefs, order, fix, nbr, degrees(nbr), dist_arr, goal_cell, swap_mask, nxt)
+    ok = _pibt_step_kernel(cur, prefs, order, fix, nbr, degrees(nbr), dist_arr, goal_cell, swap_mask, aside_mask, nxt)
     if not ok and fixed is not None:
         # with fixed agents a failure may leave a conflict: report it instead of returning it
         if (nxt < 0).any() or len(np.unique(nxt)) < n:
@@ -467,13 +509,15 @@ class PIBTPolicy:
     Gymnasium observation dict or ``(obstacles, positions, goals)``. The current goals are read at every
     step (lifelong runs hand out new ones). Preferences: ascending cost-to-go (distance fields from the
     simulator's ``instance.distances`` cache, else a cache of this policy), seeded random tie-break, and
-    lacam3's swap rule unless ``swap=False``. Priorities persist across steps; `reset` (or a simulator
+    lacam3's swap rule unless ``swap=False``; ``aside=True`` lets pushed agents step aside (see `pibt_step`;
+    off by default: the baseline is plain PIBT). Priorities persist across steps; `reset` (or a simulator
     at ``t == 0``) starts a new episode. The joint action is collision-free.
     """
 
-    def __init__(self, seed: int = 0, swap: bool = True) -> None:
+    def __init__(self, seed: int = 0, swap: bool = True, aside: bool = False) -> None:
         self.seed = seed
         self.swap = swap
+        self.aside = aside
         self._obstacles: np.ndarray | None = None
         self._distances: DistanceCache | None = None
         self.reset()
@@ -516,7 +560,7 @@ class PIBTPolicy:
         distance_preferences_kernel(cur, self._nbr, dist, self.rng.random((n, 5)), prefs)
         nxt = np.empty(n, dtype=np.int32)
         _pibt_step_kernel(cur, prefs, priority_order(self.priorities), np.full(n, -1, dtype=np.int32), self._nbr, self._deg,
-                          dist, goal_cell, np.full(n, self.swap), nxt)
+                          dist, goal_cell, np.full(n, self.swap), np.full(n, self.aside), nxt)
         cur64, nxt64 = cur.astype(np.int64), nxt.astype(np.int64)
         return actions_from_moves(np.stack([cur64 // w, cur64 % w], axis=1), np.stack([nxt64 // w, nxt64 % w], axis=1))
 
