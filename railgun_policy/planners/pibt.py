@@ -172,7 +172,7 @@ def _step_aside(j, pusher_dist, own_dist, entered, cands):
     ``pusher_dist``, in three groups, each in j's own order: the cells that bring j closer to its goal, then the
     cells that bring the pusher no closer to its goal than ``entered`` (off its way), then the rest. A pushed
     agent that moves on along its pusher's way is pushed again at the next step; one that steps aside lets it
-    pass (plain PIBT keeps j's order; this rule is railgun's, for the shield)."""
+    pass. Plain PIBT keeps j's order; this rule is railgun's (the shield's default, and ``pibt-aside``)."""
     limit = pusher_dist[entered]
     own = own_dist[entered]
     tmp = np.empty(5, dtype=np.int32)
@@ -429,8 +429,8 @@ def pibt_step(
         preferences: ``(N, 5)`` action orders (see `preferences_from_scores`).
         priorities: ``(N,)`` float; higher plans first.
         fixed: optional ``(N, 2)`` next cells to impose (rows of -1 = free); must be neighbours or stays.
-        goals, dist: ``(N, 2)`` goals and ``(N, H, W)`` or ``(N, H*W)`` cost-to-go, needed only with ``swap``
-            or ``aside``.
+        goals, dist: ``(N, 2)`` goals (needed with ``swap``) and ``(N, H, W)`` or ``(N, H*W)`` cost-to-go
+            (needed with ``swap`` or ``aside``).
         swap: apply lacam3's swap rule (meaningful with distance-based preferences); a ``(N,)`` bool array
             applies it for some agents only.
         nbr: a precomputed `neighbor_table` of ``obstacles`` (saves time when called every step).
