@@ -50,7 +50,7 @@ SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default"
 ACTION_MODES = ("sample", "argmax")
 """How `RailgunPolicy.act` picks actions: from the softmax, or the most likely one."""
 
-SHIELD_DEFAULTS = {"mode": "sample", "temperature": 0.3, "patience": 3, "distance_weight": 1.0, "swap_pause": 2,
+SHIELD_DEFAULTS = {"mode": "sample", "temperature": 0.3, "patience": 2, "distance_weight": 2.0, "swap_pause": 2,
                    "step_aside": True}
 """`RailgunPolicy.act` settings used with ``shield=True`` when an argument is left at None (chosen by measurement on
 the POGEMA dev sets, see the README). Unshielded, the defaults are the paper's: ``mode="sample"``, temperature 1,
