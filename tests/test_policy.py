@@ -292,3 +292,13 @@ def test_step_aside_lets_an_agent_pass_one_that_stands_on_its_goal():
     assert trace[:3] == [[0, 2], [1, 2], [0, 2]]
     m, trace = results[False]
     assert m["CSR"] == 0.0 and trace[1] == [0, 3]
+
+
+def test_stepwise_checks_its_settings_up_front():
+    pol = RailgunPolicy.from_preset("tiny", device="cpu", seed=0)
+    with pytest.raises(ValueError, match="distance_weight"):
+        pol.stepwise(shield=True, distance_weight=-1.0)
+    with pytest.raises(TypeError, match="unknown act settings"):
+        pol.stepwise(shield=True, aside=True)
+    view = pol.stepwise(shield=True, seed=3, step_aside=False, swap=False)
+    assert view.settings == {"step_aside": False, "swap": False}
