@@ -92,11 +92,10 @@ class AlgoConfig:
     def __post_init__(self) -> None:
         if self.precision not in PRECISIONS:
             raise AlgorithmError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
-        if self.action_mode is not None and self.action_mode not in ACTION_MODES:
+        if self.action_mode is not None and self.action_mode not in ACTION_MODES:  # (named as the config names it)
             raise AlgorithmError(f"action_mode must be one of {ACTION_MODES}, got {self.action_mode!r}")
-        try:  # the policy's own checks of its settings (their errors name the setting)
-            resolve_act_settings(True, None, self.temperature, self.patience, self.distance_weight, self.swap_pause,
-                                 self.step_aside)
+        try:  # the policy's own checks of its other settings (their errors name the setting)
+            resolve_act_settings(True, **self.act_settings())
         except ValueError as exc:
             raise AlgorithmError(str(exc)) from None
         if self.lacam_time <= 0:
@@ -105,6 +104,11 @@ class AlgoConfig:
             raise AlgorithmError(f"batch_size must be >= 1, got {self.batch_size}")
         if self.symmetries not in SYMMETRY_ENSEMBLES:
             raise AlgorithmError(f"symmetries must be one of {SYMMETRY_ENSEMBLES}, got {self.symmetries!r}")
+
+    def act_settings(self) -> dict:
+        """The learned policy's `RailgunPolicy.act` settings of this config (None: the policy's default)."""
+        return {"mode": self.action_mode, "temperature": self.temperature, "patience": self.patience,
+                "distance_weight": self.distance_weight, "swap_pause": self.swap_pause, "step_aside": self.step_aside}
 
 
 def check_algorithms(names: Iterable[str]) -> list[str]:
@@ -254,10 +258,7 @@ def run_learned(instances: list[Instance], policy, algorithm: str, mode: str, co
             share = (time.perf_counter() - t0) / len(eps)
             for ep, lg in zip(eps, logits):
                 t0 = time.perf_counter()
-                actions = ep["view"].act(ep["sim"], mode=config.action_mode, temperature=config.temperature, shield=shield,
-                                         logits=lg, patience=config.patience, swap=config.swap,
-                                         distance_weight=config.distance_weight, swap_pause=config.swap_pause,
-                                         step_aside=config.step_aside)
+                actions = ep["view"].act(ep["sim"], shield=shield, logits=lg, swap=config.swap, **config.act_settings())
                 ep["sim"].step(actions)
                 ep["time"] += time.perf_counter() - t0 + share
         still = []

@@ -36,9 +36,8 @@ from typing import Iterable, Iterator
 from railgun_env import Instance, iter_pogema_instances
 from railgun_env.instance import InstanceError, find_maps_file
 
-from ..policy import SYMMETRY_ENSEMBLES, padded_shape, resolve_act_settings
+from ..policy import ACTION_MODES, SYMMETRY_ENSEMBLES, padded_shape, resolve_act_settings
 from .algorithms import (
-    ACTION_MODES,
     ALGORITHMS,
     LEARNED,
     MAPF_ONLY,
@@ -68,8 +67,7 @@ def run_settings(algorithm: str, config: AlgoConfig) -> dict:
     if algorithm in LEARNED:
         out["checkpoint"] = str(Path(config.checkpoint).resolve()) if config.checkpoint else "shipped"
         shield = algorithm == "railgun-shield"
-        act = resolve_act_settings(shield, config.action_mode, config.temperature, config.patience,
-                                   config.distance_weight, config.swap_pause, config.step_aside)
+        act = resolve_act_settings(shield, **config.act_settings())
         out.update(precision=config.precision, action_mode=act["mode"], temperature=act["temperature"])
         if config.symmetries != 1:  # (not stored when off, so folders from before the option stay comparable)
             out["symmetries"] = config.symmetries
