@@ -85,8 +85,8 @@ def as_agent_state(state: Any) -> AgentState:
     return AgentState(obstacles, positions[:, 0] * w + positions[:, 1], goals[:, 0] * w + goals[:, 1])
 
 
-class RandomPolicy:
-    """Uniform random actions in 0..4 from a seeded generator."""
+class SeededPolicy:
+    """Base of the policies that draw from a seeded numpy stream ``rng``; `reset` restarts it."""
 
     def __init__(self, seed: int = 0) -> None:
         self.seed = seed
@@ -96,28 +96,24 @@ class RandomPolicy:
         """Restart the random stream (from ``seed`` if given, else from the constructor's seed)."""
         self.rng = np.random.default_rng(self.seed if seed is None else seed)
 
+
+class RandomPolicy(SeededPolicy):
+    """Uniform random actions in 0..4 from a seeded generator."""
+
     def act(self, state: Any) -> np.ndarray:
         """Joint action ``(N,)`` int64."""
         n = len(as_agent_state(state).cells)
         return self.rng.integers(0, NUM_ACTIONS, size=n, dtype=np.int64)
 
 
-class GreedyPolicy:
+class GreedyPolicy(SeededPolicy):
     """Distance-greedy: each agent moves to a neighbour that lowers its BFS distance to its current goal
     (other agents are ignored); among several such moves it picks one at random (seeded); it waits on
     its goal or when its goal is unreachable.
 
     Distances come from the grid's `DistanceStore` (`distance_store`), the 4 neighbour distances of all
-    agents gathered at once.
+    agents gathered at once; `reset` restarts the tie-breaking stream.
     """
-
-    def __init__(self, seed: int = 0) -> None:
-        self.seed = seed
-        self.rng = np.random.default_rng(seed)
-
-    def reset(self, seed: int | None = None) -> None:
-        """Restart the tie-breaking stream (from ``seed`` if given, else from the constructor's seed)."""
-        self.rng = np.random.default_rng(self.seed if seed is None else seed)
 
     def act(self, state: Any) -> np.ndarray:
         """Joint action ``(N,)`` int64."""

@@ -4,9 +4,11 @@
 - `SamplingConfig`: how the learned policy turns probabilities into actions or preference orders.
 - `LifelongLaCAMConfig`: the windowed re-planning of the lifelong teacher ``lacam-lifelong``.
 
-`add_arguments(parser, cls)` adds one flag per field of a settings dataclass (help text, choices and flag
-name from the field's ``metadata``; a bool that defaults to True gets ``--no-<name>``), and
-`from_arguments(cls, args)` builds the dataclass back from the parsed namespace. Stored run settings are
+Settings fields are declared with `setting(default, help, ...)`; `add_arguments(parser, cls)` adds one flag
+per field of a settings dataclass (the flag's type from the field's, help text, choices and flag name from
+its ``metadata``; a bool that defaults to True gets ``--no-<name>``), and `from_arguments(cls, args)` builds
+the dataclass back from the parsed namespace. The training configs (`railgun_policy.train.TrainConfig`, the
+PPO configs of `railgun_policy.rl`) declare their fields the same way. Stored run settings are
 `dataclasses.asdict` of these objects.
 """
 
@@ -14,6 +16,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import types
+import typing
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
@@ -30,8 +35,18 @@ class SettingsError(ValueError):
     """A settings value out of its range; the message names the setting."""
 
 
-def _flag(help: str, **extra: Any) -> dict:
-    return {"help": help, **extra}
+def setting(default: Any = dataclasses.MISSING, help: str = "", *, default_factory: Any = dataclasses.MISSING,
+            **flag: Any) -> Any:
+    """A settings dataclass field with the metadata of its command-line flag (`add_arguments`): ``help``, and
+    optionally ``option`` (the flag's name instead of ``--field-name``), ``flags`` (more option strings),
+    ``choices``, ``metavar``, ``type`` (a converter of the flag's text instead of the field type's)."""
+    return field(default=default, default_factory=default_factory, metadata={"help": help, **flag})
+
+
+def with_default(base: type, name: str, default: Any) -> Any:
+    """The field ``name`` of the dataclass ``base`` (its flag's help and metadata) with another default, for a
+    subclass that redeclares it: ``map: str = with_default(PPOConfig, "map", "random")``."""
+    return setting(default, **base.__dataclass_fields__[name].metadata)
 
 
 @dataclass(frozen=True)
@@ -40,24 +55,24 @@ class ShieldConfig:
 
     The defaults were chosen by measurement on the POGEMA dev sets (see the README)."""
 
-    patience: int = field(default=2, metadata=_flag(
+    patience: int = setting(2,
         "steps without a new low of an agent's distance to its goal before it follows PIBT's distance order "
-        "(ties by the policy's probabilities) until it makes progress; 0: off"))
-    distance_weight: float = field(default=2.0, metadata=_flag(
+        "(ties by the policy's probabilities) until it makes progress; 0: off")
+    distance_weight: float = setting(2.0,
         "w: the preferences are the policy's probabilities times exp(-w * change), change in {-1, 0, +1} the "
-        "move's change of the distance to the goal; 0: off"))
-    swap: bool = field(default=True, metadata=_flag(
-        "lacam3's swap rule in PIBT: two agents facing each other in a corridor exchange places"))
-    swap_pause: int = field(default=2, metadata=_flag(
+        "move's change of the distance to the goal; 0: off")
+    swap: bool = setting(True,
+        "lacam3's swap rule in PIBT: two agents facing each other in a corridor exchange places")
+    swap_pause: int = setting(2,
         "steps an agent seen going back and forth between two cells off its goal (A, B, A, B) plans without "
-        "the swap rule; 0: never"))
-    step_aside: bool = field(default=True, metadata=_flag(
+        "the swap rule; 0: never")
+    step_aside: bool = setting(True,
         "an agent pushed by a higher-priority one takes, after the moves toward its goal, the moves off its "
-        "pusher's way"))
-    rule_switch: int = field(default=16, metadata=_flag(
+        "pusher's way")
+    rule_switch: int = setting(16,
         "steps without a new low of an agent's distance to its goal after which it plans under the other "
         "step-aside rule, switching back and forth every that many steps until it progresses, each switch with "
-        "a random raise of its PIBT priority (so a stuck group is reordered); 0: off"))
+        "a random raise of its PIBT priority (so a stuck group is reordered); 0: off")
 
     def __post_init__(self) -> None:
         _check_int(self, "patience", minimum=0)
@@ -75,15 +90,14 @@ class SamplingConfig:
     ``temperature`` None: `SHIELDED_TEMPERATURE` with the shield, `UNSHIELDED_TEMPERATURE` without
     (`resolved`)."""
 
-    action_mode: str = field(default="sample", metadata=_flag(
+    action_mode: str = setting("sample",
         "sample from the softmax (the shield's preference order sampled without replacement) or take the "
-        "most likely action (preferences sorted by probability)", choices=ACTION_MODES))
-    temperature: float | None = field(default=None, metadata=_flag(
-        "softmax temperature of the learned policy (default: 0.3 with the shield, 1 without)", type=float))
+        "most likely action (preferences sorted by probability)", choices=ACTION_MODES)
+    temperature: float | None = setting(None,
+        "softmax temperature of the learned policy (default: 0.3 with the shield, 1 without)", type=float)
 
     def __post_init__(self) -> None:
-        if self.action_mode not in ACTION_MODES:
-            raise SettingsError(f"action_mode must be one of {ACTION_MODES}, got {self.action_mode!r}")
+        check_choices(self)
         if self.temperature is not None:
             _check_float(self, "temperature", exclusive_minimum=0.0)
 
@@ -106,20 +120,29 @@ class LifelongLaCAMConfig:
     ends by nodes or turns makes the episode independent of the machine's speed (deterministic for a
     seed); the time limit is a safety net. No plan within the budget: that step is PIBT's."""
 
-    replan_every: int = field(default=4, metadata=_flag(
-        "lacam-lifelong: steps of each LaCAM plan executed before the next re-plan (k)"))
-    replan_node_limit: int = field(default=20000, metadata=_flag(
-        "lacam-lifelong: high-level LaCAM nodes per re-plan; no plan within it: PIBT's step"))
-    replan_refine_turns: int = field(default=4, metadata=_flag(
-        "lacam-lifelong: LaCAM* refinement turns after the first plan (0: the first plan)"))
-    replan_time_limit: float = field(default=2.0, metadata=_flag(
-        "lacam-lifelong: seconds per re-plan (a safety net; the node and turn budgets keep runs deterministic)"))
+    replan_every: int = setting(4,
+        "lacam-lifelong: steps of each LaCAM plan executed before the next re-plan (k)")
+    replan_node_limit: int = setting(20000,
+        "lacam-lifelong: high-level LaCAM nodes per re-plan; no plan within it: PIBT's step")
+    replan_refine_turns: int = setting(4,
+        "lacam-lifelong: LaCAM* refinement turns after the first plan (0: the first plan)")
+    replan_time_limit: float = setting(2.0,
+        "lacam-lifelong: seconds per re-plan (a safety net; the node and turn budgets keep runs deterministic)")
 
     def __post_init__(self) -> None:
         _check_int(self, "replan_every", minimum=1)
         _check_int(self, "replan_node_limit", minimum=1)
         _check_int(self, "replan_refine_turns", minimum=0)
         _check_float(self, "replan_time_limit", exclusive_minimum=0.0)
+
+
+def check_choices(obj: Any, error: type[ValueError] = SettingsError) -> None:
+    """Raise ``error`` naming the first field of the settings dataclass ``obj`` whose value is not one of the
+    field's ``choices`` (`setting` metadata)."""
+    for f in dataclasses.fields(obj):
+        choices = f.metadata.get("choices")
+        if choices is not None and getattr(obj, f.name) not in choices:
+            raise error(f"{f.name} must be one of {tuple(choices)}, got {getattr(obj, f.name)!r}")
 
 
 def _check_bool(obj: Any, name: str) -> None:
@@ -154,55 +177,107 @@ T = TypeVar("T")
 
 
 def _option(f: dataclasses.Field) -> str:
-    return "--" + f.name.replace("_", "-")
+    return f.metadata.get("option") or "--" + f.name.replace("_", "-")
+
+
+def _json_object(text: str) -> dict:
+    """A flag's JSON object text as a dict (`argparse.ArgumentTypeError` naming the problem otherwise)."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not valid JSON ({exc.msg} at character {exc.pos}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"must be a JSON object such as '{{\"density\": 0.2}}', got {text!r}")
+    return value
+
+
+def _field_kind(hint: Any) -> tuple[Any, type | None]:
+    """The type of a flag's value(s) (``X | None``: ``X``) and the sequence type of a field that holds several
+    (``tuple[X, ...]``, ``list[X]``; else None)."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(args) == 1:
+            hint = args[0]
+    origin = typing.get_origin(hint)
+    if origin in (tuple, list):
+        return (typing.get_args(hint) or (str,))[0], origin
+    return origin or hint, None
+
+
+def _default(f: dataclasses.Field) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+        return f.default_factory()  # type: ignore[misc]
+    return dataclasses.MISSING
 
 
 def add_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: type, skip: tuple[str, ...] = (),
                   defaults: dict | None = None) -> None:
     """One flag per field of the settings dataclass ``cls`` (nested settings dataclasses: their fields'
     flags), except the fields in ``skip``. The argparse destination is the field name; ``defaults``
-    overrides the field defaults shown and used by this parser. Field ``metadata``: ``help``, ``choices``,
-    ``type`` (for fields that default to None), ``flags`` (extra option strings)."""
+    overrides the field defaults shown and used by this parser.
+
+    The field's type gives the flag's: a bool that defaults to False is ``--name``, one that defaults to True
+    ``--no-name``; ``X | None`` takes an ``X``; ``tuple[X, ...]`` one or more; ``dict`` a JSON object; a
+    field without a default is a required flag. Help, name and choices come from the field's metadata
+    (`setting`)."""
     defaults = defaults or {}
+    hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         if f.name in skip:
             continue
-        default = defaults.get(f.name, f.default)
-        if default is dataclasses.MISSING and f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
-            default = f.default_factory()  # type: ignore[misc]
+        default = defaults.get(f.name, _default(f))
         if dataclasses.is_dataclass(default):
-            add_arguments(parser, type(default), skip, defaults)
+            inner = {g.name: getattr(default, g.name) for g in dataclasses.fields(default)}
+            add_arguments(parser, type(default), skip, {**inner, **defaults})
             continue
         meta = f.metadata
         help_text = meta.get("help", "")
         extra = tuple(meta.get("flags", ()))
-        if isinstance(default, bool):
+        if hints[f.name] is bool:
             if default:
-                parser.add_argument("--no-" + f.name.replace("_", "-"), *extra, dest=f.name, action="store_false",
-                                    help=f"{help_text} (on by default; this flag turns it off)")
+                parser.add_argument(meta.get("option") or "--no-" + f.name.replace("_", "-"), *extra, dest=f.name,
+                                    action="store_false", help=f"{help_text} (on by default; this flag turns it off)")
             else:
                 parser.add_argument(_option(f), *extra, dest=f.name, action="store_true", help=help_text)
             continue
-        kind = meta.get("type") or (type(default) if default is not None else str)
-        shown = "" if default is None else f" (default {default})"
-        kwargs: dict[str, Any] = {"dest": f.name, "type": kind, "default": default, "help": help_text + shown}
-        if "choices" in meta:
-            kwargs["choices"] = meta["choices"]
+        kind, sequence = _field_kind(hints[f.name])
+        kwargs: dict[str, Any] = {"dest": f.name, "type": meta.get("type") or (_json_object if kind is dict else kind)}
+        if default is dataclasses.MISSING:
+            kwargs["required"] = True
+        else:
+            kwargs["default"] = default
+            if default not in (None, (), []):
+                help_text += f" (default {json.dumps(default) if isinstance(default, dict) else default})"
+        kwargs["help"] = help_text
+        if sequence is not None:
+            kwargs["nargs"] = "+"
+        for key in ("choices", "metavar"):
+            if key in meta:
+                kwargs[key] = meta[key]
+        if "option" in meta and "metavar" not in meta and "choices" not in meta:
+            kwargs["metavar"] = meta["option"].lstrip("-").replace("-", "_").upper()
         parser.add_argument(_option(f), *extra, **kwargs)
 
 
 def from_arguments(cls: type[T], args: argparse.Namespace, **overrides: Any) -> T:
     """The settings dataclass ``cls`` from a namespace parsed with `add_arguments` (fields without a flag
-    keep their defaults; ``overrides`` win)."""
+    keep their defaults; ``overrides`` win; several values of a ``tuple`` field become a tuple)."""
+    hints = typing.get_type_hints(cls)
     values: dict[str, Any] = {}
     for f in dataclasses.fields(cls):  # type: ignore[arg-type]
         if f.name in overrides:
             values[f.name] = overrides[f.name]
             continue
-        default = f.default if f.default is not dataclasses.MISSING else (
-            f.default_factory() if f.default_factory is not dataclasses.MISSING else None)  # type: ignore[misc]
+        default = _default(f)
         if dataclasses.is_dataclass(default):
             values[f.name] = from_arguments(type(default), args)
         elif hasattr(args, f.name):
-            values[f.name] = getattr(args, f.name)
+            value = getattr(args, f.name)
+            if _field_kind(hints[f.name])[1] is tuple and isinstance(value, list):
+                value = tuple(value)
+            elif isinstance(value, (dict, list)):
+                value = type(value)(value)  # not the parser's default object
+            values[f.name] = value
     return cls(**values)

@@ -33,37 +33,42 @@ from railgun_env.files import atomic_write
 from .data.dataset import ExpertDataset
 from .data.generate import DatasetError
 from .policy import CheckpointError, RailgunPolicy
+from .settings import add_arguments as add_settings_arguments
+from .settings import from_arguments, setting
 from .unet import UNet, UNetConfig
 
 
 @dataclass
 class TrainConfig:
-    """Everything a training run depends on (saved in the checkpoint)."""
+    """Everything a training run depends on (saved in the checkpoint); the flags of ``railgun train`` are
+    generated from these fields (`railgun_policy.settings.add_arguments`)."""
 
-    data: str
-    out: str
-    preset: str = "small"
-    feature_set: str | None = None
-    epochs: int = 4
-    batch_size: int = 256
-    lr: float = 2e-3
-    weight_decay: float = 1e-3
-    warmup_steps: int = 200
-    grad_clip: float = 1.0
-    bf16: bool = True
-    channels_last: bool = True
-    augment: bool = True
-    workers: int = 2
-    val_fraction: float = 0.1
-    max_steps_per_epoch: int | None = None
-    max_maps: int | None = None
-    val_batches: int = 20
-    rollout_instances: int = 16
-    rollout_agents: int = 32
-    seed: int = 0
-    resume: bool = False
-    init: str | None = None
-    extra_data: tuple[str, ...] = ()
+    data: str = setting(help="dataset folder made by `railgun data generate`")
+    out: str = setting(help="checkpoint folder (OUT/last, OUT/best, OUT/log.csv)")
+    preset: str = setting("small", "U-Net preset: tiny, small, medium, paper")
+    feature_set: str | None = setting(None, "feature set (default: railgun_v1)", option="--features")
+    epochs: int = setting(4, "passes over the training split")
+    batch_size: int = setting(256, "samples per optimizer step (per process under torchrun)")
+    lr: float = setting(2e-3, "peak AdamW learning rate (after the warm-up; cosine decay to 0)")
+    weight_decay: float = setting(1e-3, "AdamW weight decay")
+    warmup_steps: int = setting(200, "optimizer steps of linear learning-rate warm-up")
+    grad_clip: float = setting(1.0, "gradient norm clipping")
+    bf16: bool = setting(True, "bfloat16 autocast, CPU and CUDA; off: fp32")
+    channels_last: bool = setting(True, "channels-last memory format")
+    augment: bool = setting(True, "a random symmetry of the square per training sample")
+    workers: int = setting(2, "DataLoader workers")
+    val_fraction: float = setting(0.1, "fraction of the maps held out for validation and the rollout check")
+    max_steps_per_epoch: int | None = setting(None, "stop each epoch after this many optimizer steps")
+    max_maps: int | None = setting(None, "use only the first maps of each split")
+    val_batches: int = setting(20, "validation batches per epoch")
+    rollout_instances: int = setting(16, "held-out instances of the rollout check per epoch (0: none)")
+    rollout_agents: int = setting(32, "agents per rollout-check instance")
+    seed: int = setting(0, "seed of the initialisation, the shuffling and the augmentation")
+    resume: bool = setting(False, "continue from OUT/last")
+    init: str | None = setting(None, "start from this checkpoint's weights ('shipped': the packaged model); ignored on "
+                                     "--resume", metavar="CKPT")
+    extra_data: tuple[str, ...] = setting((), "on-policy rounds (`railgun data dagger` folders of --data) added to the "
+                                              "training split", metavar="DIR")
 
 
 def _rank() -> tuple[int, int]:
@@ -314,40 +319,15 @@ def _append_csv(path: Path, row: dict) -> None:
 
 
 def add_arguments(ap) -> None:
-    """Arguments of ``railgun train`` (defaults from `TrainConfig`)."""
-    d = TrainConfig(data="", out="")
-    ap.add_argument("--data", required=True, help="dataset folder made by `railgun data generate`")
-    ap.add_argument("--out", required=True, help="checkpoint folder (OUT/last, OUT/best, OUT/log.csv)")
-    ap.add_argument("--preset", default=d.preset, help="U-Net preset: tiny, small, medium, paper")
-    ap.add_argument("--features", dest="feature_set", default=None, help="feature set (default: railgun_v1)")
-    ap.add_argument("--epochs", type=int, default=d.epochs)
-    ap.add_argument("--batch-size", type=int, default=d.batch_size)
-    ap.add_argument("--lr", type=float, default=d.lr)
-    ap.add_argument("--weight-decay", type=float, default=d.weight_decay)
-    ap.add_argument("--warmup-steps", type=int, default=d.warmup_steps)
-    ap.add_argument("--grad-clip", type=float, default=d.grad_clip)
-    ap.add_argument("--no-bf16", dest="bf16", action="store_false", help="train in fp32")
-    ap.add_argument("--no-channels-last", dest="channels_last", action="store_false")
-    ap.add_argument("--no-augment", dest="augment", action="store_false")
-    ap.add_argument("--workers", type=int, default=d.workers, help="DataLoader workers")
-    ap.add_argument("--max-steps-per-epoch", type=int, default=None)
-    ap.add_argument("--max-maps", type=int, default=None, help="use only the first maps of each split")
-    ap.add_argument("--rollout-instances", type=int, default=d.rollout_instances)
-    ap.add_argument("--seed", type=int, default=d.seed)
-    ap.add_argument("--resume", action="store_true", help="continue from OUT/last")
+    """Arguments of ``railgun train``: the `TrainConfig` fields', ``--plot`` and ``--no-progress``."""
+    add_settings_arguments(ap, TrainConfig)
     ap.add_argument("--plot", action="store_true", help="redraw OUT/log.png (loss and accuracy) after every epoch")
     ap.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
-    ap.add_argument("--extra-data", nargs="+", default=(), metavar="DIR",
-                    help="on-policy rounds (`railgun data dagger` folders of --data) added to the training split")
-    ap.add_argument("--init", default=None, metavar="CKPT",
-                    help="start from this checkpoint's weights ('shipped': the packaged model); ignored on --resume")
 
 
 def main(args) -> int:
     """``railgun train``."""
-    fields = set(TrainConfig.__dataclass_fields__)
-    cfg = TrainConfig(**{k: v for k, v in vars(args).items() if k in fields})
-    row = train(cfg, progress=args.progress, plot=args.plot)
+    row = train(from_arguments(TrainConfig, args), progress=args.progress, plot=args.plot)
     if row:
         print(", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()))
     return 0

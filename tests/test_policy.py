@@ -89,23 +89,26 @@ def test_checkpoint_roundtrip(policy, tmp_path):
     assert cfg["feature_set"]["name"] == policy.feature_set.name and cfg["model"]["base_channels"] == 8
 
 
+def _saved_with_config(policy, folder, section: str, key: str, value):
+    """``policy`` saved to ``folder`` with ``config.json[section][key]`` changed to ``value``."""
+    folder = policy.save(folder)
+    cfg = json.loads((folder / "config.json").read_text())
+    cfg[section][key] = value
+    (folder / "config.json").write_text(json.dumps(cfg))
+    return folder
+
+
 def test_checkpoint_errors(policy, tmp_path):
     with pytest.raises(CheckpointError, match="not a checkpoint folder"):
         RailgunPolicy.from_pretrained(tmp_path / "nothing")
-    folder = policy.save(tmp_path / "ckpt")
-    cfg = json.loads((folder / "config.json").read_text())
-    cfg["feature_set"]["version"] = 999
-    (folder / "config.json").write_text(json.dumps(cfg))
+    folder = _saved_with_config(policy, tmp_path / "ckpt", "feature_set", "version", 999)
     with pytest.raises(CheckpointError, match="trained with feature set"):
         RailgunPolicy.from_pretrained(folder)
     folder = policy.save(tmp_path / "ckpt2")
     (folder / "model.safetensors").write_bytes(b"\x00" * 64)
     with pytest.raises(CheckpointError, match="corrupt checkpoint weights"):
         RailgunPolicy.from_pretrained(folder)
-    folder = policy.save(tmp_path / "ckpt3")
-    cfg = json.loads((folder / "config.json").read_text())
-    cfg["model"]["base_channels"] = 16
-    (folder / "config.json").write_text(json.dumps(cfg))
+    folder = _saved_with_config(policy, tmp_path / "ckpt3", "model", "base_channels", 16)
     with pytest.raises(CheckpointError, match="do not match the model config"):
         RailgunPolicy.from_pretrained(folder)
     (folder / "config.json").write_text("{not json")

@@ -37,7 +37,7 @@ from __future__ import annotations
 import dataclasses
 import time
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -46,7 +46,7 @@ import numpy as np
 from railgun_env import Instance, Simulator
 
 from ..policy import PRECISIONS, SYMMETRY_ENSEMBLES
-from ..settings import LifelongLaCAMConfig, SamplingConfig, ShieldConfig
+from ..settings import LifelongLaCAMConfig, SamplingConfig, ShieldConfig, check_choices, setting
 
 ALGORITHMS = ("railgun-shield", "railgun", "pibt", "pibt-aside", "lacam", "railgun-lacam", "lacam-lifelong", "greedy",
               "ppo-decentralized")
@@ -70,10 +70,6 @@ class AlgorithmError(ValueError):
     """An unknown algorithm name, a setting out of range, or an algorithm that cannot run under the asked rules."""
 
 
-def _meta(help: str, **extra) -> dict:
-    return {"help": help, **extra}
-
-
 @dataclass(frozen=True)
 class AlgoConfig:
     """Settings shared by all algorithms of one run (``railgun eval`` or ``railgun solve``).
@@ -82,38 +78,35 @@ class AlgoConfig:
     run (`run_settings`) are the `dataclasses.asdict` of the parts that change its results.
     """
 
-    checkpoint: str | None = field(default=None, metadata=_meta(
-        "policy checkpoint folder of the learned algorithms (default: the shipped weights)"))
-    ppo_model: str | None = field(default=None, metadata=_meta(
+    checkpoint: str | None = setting(None, "policy checkpoint folder of the learned algorithms (default: the shipped "
+                                     "weights)")
+    ppo_model: str | None = setting(None,
         "SB3 zip of the ppo-decentralized agent; PPO.load unpickles it, so a crafted file can run code: load only "
-        "files you trust"))
-    lacam_time: float = field(default=0.5, metadata=_meta("lacam's and railgun-lacam's planning time limit per instance, s",
-                                                          flags=("--time-limit",)))
-    seed: int = field(default=0, metadata=_meta(
+        "files you trust")
+    lacam_time: float = setting(0.5, "lacam's and railgun-lacam's planning time limit per instance, s",
+                                flags=("--time-limit",))
+    seed: int = setting(0,
         "algorithm seed, mixed with the instance's identity so every episode has its own reproducible stream "
-        "(`episode_seed`)"))
-    batch_size: int = field(default=16, metadata=_meta("episodes per U-Net forward pass"))
-    precision: str = field(default="bf16", metadata=_meta(
+        "(`episode_seed`)")
+    batch_size: int = setting(16, "episodes per U-Net forward pass")
+    precision: str = setting("bf16",
         "U-Net arithmetic: bf16 (bfloat16 autocast, channels-last; faster on CPUs with AMX / AVX-512 BF16, "
-        "logits rounded to bfloat16) or fp32", choices=PRECISIONS))
-    device: str | None = field(default=None, metadata=_meta(
-        "torch device of the policy in the workers (default: cuda if available, else cpu)"))
-    symmetries: int = field(default=1, metadata=_meta(
+        "logits rounded to bfloat16) or fp32", choices=PRECISIONS)
+    device: str | None = setting(None, "torch device of the policy in the workers (default: cuda if available, "
+                                 "else cpu)")
+    symmetries: int = setting(1,
         "learned policy: average its log-probabilities over this many symmetries of the square (a test-time "
-        "ensemble; 1: off)", choices=SYMMETRY_ENSEMBLES))
+        "ensemble; 1: off)", choices=SYMMETRY_ENSEMBLES)
     sampling: SamplingConfig = SamplingConfig()
     shield: ShieldConfig = ShieldConfig()
     lifelong: LifelongLaCAMConfig = LifelongLaCAMConfig()
 
     def __post_init__(self) -> None:
-        if self.precision not in PRECISIONS:
-            raise AlgorithmError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
+        check_choices(self, AlgorithmError)
         if not self.lacam_time > 0:
             raise AlgorithmError(f"lacam_time must be > 0, got {self.lacam_time}")
         if self.batch_size < 1:
             raise AlgorithmError(f"batch_size must be >= 1, got {self.batch_size}")
-        if self.symmetries not in SYMMETRY_ENSEMBLES:
-            raise AlgorithmError(f"symmetries must be one of {SYMMETRY_ENSEMBLES}, got {self.symmetries!r}")
         if not isinstance(self.sampling, SamplingConfig) or not isinstance(self.shield, ShieldConfig):
             raise AlgorithmError("sampling and shield must be a SamplingConfig and a ShieldConfig")
         if not isinstance(self.lifelong, LifelongLaCAMConfig):

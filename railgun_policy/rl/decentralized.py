@@ -23,9 +23,8 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -35,14 +34,16 @@ from gymnasium import spaces
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
-from railgun_env.baselines import as_agent_state
+from railgun_env.baselines import SeededPolicy, as_agent_state
 from railgun_env.envs.observations import FovBuilder
 from railgun_env.grid import NUM_ACTIONS
 
-from .common import SEED_STRIDE, TrainingProgress, train_instance_seed
+from ..settings import setting, with_default
+from .common import (SEED_STRIDE, PPOConfig, TrainingProgress, add_ppo_arguments, ppo_config_from_args,
+                     run_ppo_command, train_instance_seed)
 from .sb3_policy import RLConfigError
 
-__all__ = ["DecentralizedConfig", "DecentralizedPPOPolicy", "FovCNN", "SeedStreams", "TruncationInfo",
+__all__ = ["ON_TARGET", "DecentralizedConfig", "DecentralizedPPOPolicy", "FovCNN", "SeedStreams", "TruncationInfo",
            "add_arguments", "main", "make_parallel_env", "make_vec_env", "sub_envs", "train_decentralized"]
 
 class SeedStreams(BaseParallelWrapper):
@@ -86,51 +87,41 @@ class FovCNN(BaseFeaturesExtractor):
         return self.net(observations)
 
 
-@dataclass
-class DecentralizedConfig:
-    """Settings of a decentralized PPO run (defaults: small random maps, trainable in minutes on one CPU core)."""
+ON_TARGET = ("nothing", "restart")
+"""The decentralized agent's tasks: MAPF (``"nothing"``: agents stay on their goals) or lifelong MAPF
+(``"restart"``: a new goal on arrival)."""
 
-    map: str = "random"
-    num_agents: int = 8
-    height: int | None = 12
-    width: int | None = 12
-    generator_kwargs: dict = field(default_factory=dict)
-    on_target: str = "nothing"
-    episode_steps: int = 48
-    obs_radius: int = 3
-    n_envs: int = 4
-    seed: int = 0
-    timesteps: int = 100_000
-    max_seconds: float | None = None
-    learning_rate: float = 3e-4
-    n_steps: int = 64
-    batch_size: int = 256
-    n_epochs: int = 4
-    gamma: float = 0.97
-    gae_lambda: float = 0.95
-    ent_coef: float = 0.01
-    features_dim: int = 128
-    device: str = "cpu"
+
+@dataclass
+class DecentralizedConfig(PPOConfig):
+    """Settings of a decentralized PPO run (defaults: small random maps, trainable in minutes on one CPU core);
+    the flags of ``railgun train-decentralized`` are generated from these fields."""
+
+    map: str = with_default(PPOConfig, "map", "random")
+    num_agents: int = with_default(PPOConfig, "num_agents", 8)
+    height: int | None = with_default(PPOConfig, "height", 12)
+    width: int | None = with_default(PPOConfig, "width", 12)
+    episode_steps: int = with_default(PPOConfig, "episode_steps", 48)
+    timesteps: int = with_default(PPOConfig, "timesteps", 100_000)
+    learning_rate: float = with_default(PPOConfig, "learning_rate", 3e-4)
+    batch_size: int = with_default(PPOConfig, "batch_size", 256)
+    gamma: float = with_default(PPOConfig, "gamma", 0.97)
+    ent_coef: float = with_default(PPOConfig, "ent_coef", 0.01)
+    on_target: str = setting("nothing", "nothing: MAPF, restart: lifelong MAPF (a new goal on arrival)",
+                             choices=ON_TARGET)
+    obs_radius: int = setting(3, "field-of-view radius r: each agent sees a (2r+1) x (2r+1) window")
+    features_dim: int = setting(128, "features of the CNN over the field of view")
 
     def __post_init__(self) -> None:
-        if self.on_target not in ("nothing", "restart"):
-            raise RLConfigError(f"on_target must be 'nothing' (MAPF) or 'restart' (lifelong), got {self.on_target!r}")
-        for name in ("num_agents", "episode_steps", "obs_radius", "n_envs", "n_steps", "batch_size", "n_epochs"):
-            if int(getattr(self, name)) < 1:
-                raise RLConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        super().__post_init__()
+        if int(self.obs_radius) < 1:
+            raise RLConfigError(f"obs_radius must be >= 1, got {self.obs_radius}")
 
     def env_kwargs(self) -> dict:
         """Keyword arguments of `railgun_env.parallel_env` (seed excluded)."""
-        from railgun_env.envs import GENERATOR_KINDS
-
-        gk = dict(self.generator_kwargs)
-        if self.map in GENERATOR_KINDS and self.map != "warehouse":
-            if self.height is not None:
-                gk.setdefault("height", int(self.height))
-            if self.width is not None:
-                gk.setdefault("width", int(self.width))
         return {"map": self.map, "num_agents": int(self.num_agents), "max_episode_steps": int(self.episode_steps),
-                "on_target": self.on_target, "obs_radius": int(self.obs_radius), "generator_kwargs": gk or None}
+                "on_target": self.on_target, "obs_radius": int(self.obs_radius),
+                "generator_kwargs": self.generator_arguments()}
 
 
 def make_parallel_env(cfg: DecentralizedConfig):
@@ -147,8 +138,6 @@ def make_vec_env(cfg: DecentralizedConfig):
     import supersuit as ss
     from stable_baselines3.common.vec_env import VecMonitor
 
-    if cfg.n_envs > 64:
-        raise RLConfigError(f"n_envs must be <= 64, got {cfg.n_envs}")
     venv = ss.pettingzoo_env_to_vec_env_v1(make_parallel_env(cfg))
     venv = ss.concat_vec_envs_v1(venv, cfg.n_envs, num_cpus=0, base_class="stable_baselines3")
     # SuperSuit's ConcatVecEnv seeds copy i with seed + i; SeedStreams multiplies by SEED_STRIDE
@@ -214,14 +203,15 @@ def _load_model(path: str, mtime_ns: int, device: str):
     return PPO.load(path, device=device)
 
 
-class DecentralizedPPOPolicy:
+class DecentralizedPPOPolicy(SeededPolicy):
     """A saved decentralized PPO model as a joint policy: ``act(state) -> (N,)`` int64 actions.
 
     ``state`` is anything `railgun_env.baselines.as_agent_state` reads (a `Simulator`, a Railgun env, a
     Gymnasium observation dict, ``(obstacles, positions, goals)``). Each agent's field of view is built with the
     env's own `FovBuilder` (the radius is read from the model's observation space) and all agents are evaluated
-    in one batch (models are loaded once per process and shared). ``deterministic=False`` (default) samples from the action probabilities with a seeded numpy
-    stream (`reset(seed)` restarts it), ``True`` takes the most likely action. Agents no longer active
+    in one batch (models are loaded once per process and shared). ``deterministic=False`` (default) samples from
+    the action probabilities with a seeded numpy stream (`reset(seed)` restarts it), ``True`` takes the most
+    likely action. Agents no longer active
     (``on_target="finish"``) wait.
 
     The model is read with ``PPO.load``, which unpickles parts of the ``.zip``: a crafted file can run code.
@@ -243,13 +233,8 @@ class DecentralizedPPOPolicy:
                                 f"action {self.model.action_space})")
         self.radius = (space.shape[1] - 1) // 2
         self.deterministic = bool(deterministic)
-        self.seed = int(seed)
-        self._rng = np.random.default_rng(self.seed)
+        super().__init__(int(seed))
         self._builders: dict[tuple, FovBuilder] = {}
-
-    def reset(self, seed: int | None = None) -> None:
-        """Restart the sampling stream (from ``seed`` if given, else from the constructor's seed)."""
-        self._rng = np.random.default_rng(self.seed if seed is None else seed)
 
     def _builder(self, obstacles: np.ndarray, n: int) -> FovBuilder:
         key = (obstacles.shape, obstacles.tobytes(), n)
@@ -281,7 +266,7 @@ class DecentralizedPPOPolicy:
         if self.deterministic:
             a = p.argmax(axis=1)
         else:
-            u = self._rng.random((len(p), 1))
+            u = self.rng.random((len(p), 1))
             a = np.minimum((np.cumsum(p, axis=1) < u * p.sum(axis=1, keepdims=True)).sum(axis=1), NUM_ACTIONS - 1)
         a = a.astype(np.int64)
         if s.active is not None:
@@ -291,48 +276,22 @@ class DecentralizedPPOPolicy:
 
 # ---------------------------------------------------------------------------------------------- CLI
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of a ``railgun`` subcommand that trains the decentralized PPO baseline."""
-    d = DecentralizedConfig()
+    """Arguments of a ``railgun`` subcommand that trains the decentralized PPO baseline: ``--out``, the
+    `DecentralizedConfig` fields' (`add_ppo_arguments`) and ``--lifelong`` (``--on-target restart``)."""
     parser.add_argument("--out", required=True, help="SB3 zip to write")
-    parser.add_argument("--timesteps", type=int, default=d.timesteps, help="agent-steps (summed over agents and envs)")
-    parser.add_argument("--minutes", type=float, default=None, help="also stop after this much wall-clock time")
-    parser.add_argument("--map", default=d.map, help="generator kind (random, maze, warehouse, puzzle) or a map file")
-    parser.add_argument("--num-agents", type=int, default=d.num_agents)
-    parser.add_argument("--height", type=int, default=d.height)
-    parser.add_argument("--width", type=int, default=d.width)
-    parser.add_argument("--generator-kwargs", type=json.loads, default={}, help="extra generator arguments as JSON")
-    parser.add_argument("--lifelong", action="store_true", help="lifelong MAPF (on_target='restart')")
-    parser.add_argument("--episode-steps", type=int, default=d.episode_steps)
-    parser.add_argument("--obs-radius", type=int, default=d.obs_radius)
-    parser.add_argument("--n-envs", type=int, default=d.n_envs)
-    parser.add_argument("--seed", type=int, default=d.seed)
-    parser.add_argument("--lr", type=float, default=d.learning_rate)
-    parser.add_argument("--n-steps", type=int, default=d.n_steps)
-    parser.add_argument("--batch-size", type=int, default=d.batch_size)
-    parser.add_argument("--n-epochs", type=int, default=d.n_epochs)
-    parser.add_argument("--gamma", type=float, default=d.gamma)
-    parser.add_argument("--ent-coef", type=float, default=d.ent_coef)
-    parser.add_argument("--device", default=d.device)
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
-    parser.add_argument("--no-progress", action="store_true")
+    add_ppo_arguments(parser, DecentralizedConfig)
+    parser.add_argument("--lifelong", dest="on_target", action="store_const", const="restart",
+                        default=argparse.SUPPRESS, help="lifelong MAPF (the same as --on-target restart)")
 
 
 def main(args: argparse.Namespace) -> int:
-    """Train and save the decentralized baseline; prints the run summary as JSON."""
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
-    cfg = DecentralizedConfig(
-        map=args.map, num_agents=args.num_agents, height=args.height, width=args.width,
-        generator_kwargs=dict(args.generator_kwargs), on_target="restart" if args.lifelong else "nothing",
-        episode_steps=args.episode_steps, obs_radius=args.obs_radius, n_envs=args.n_envs, seed=args.seed,
-        timesteps=args.timesteps, max_seconds=None if args.minutes is None else 60.0 * args.minutes,
-        learning_rate=args.lr, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
-        gamma=args.gamma, ent_coef=args.ent_coef, device=args.device,
-    )
-    summary = train_decentralized(cfg, args.out, progress=not args.no_progress)
-    summary.pop("config")
-    print(json.dumps(summary))
-    return 0
+    """Train and save the decentralized baseline; prints the run summary (without the config) as JSON."""
+    def run(progress: bool) -> dict:
+        summary = train_decentralized(ppo_config_from_args(DecentralizedConfig, args), args.out, progress=progress)
+        summary.pop("config")
+        return summary
+
+    return run_ppo_command(args, run)
 
 
 if __name__ == "__main__":

@@ -26,82 +26,62 @@ folder is used as ``--init`` again) and a ``"finetune"`` entry in ``config.json`
 from __future__ import annotations
 
 import argparse
-import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import torch
 from stable_baselines3 import PPO
 
-from .common import TrainingProgress, train_instance_seed
+from ..settings import setting
+from .common import (PPOConfig, TrainingProgress, add_ppo_arguments, ppo_config_from_args, run_ppo_command,
+                     train_instance_seed)
 from .sb3_policy import VALUE_HEAD_FILE, RailgunActorCriticPolicy, RLConfigError, load_unet_weights, policy_kwargs_from_checkpoint
 
-__all__ = ["ENV_IDS", "FinetuneConfig", "RailgunPPO", "add_arguments", "build_ppo", "finetune", "main", "make_env", "make_vec_env",
-           "train_instance_seed"]
+__all__ = ["ENV_IDS", "FinetuneConfig", "RailgunPPO", "add_arguments", "build_ppo", "config_from_args", "finetune", "main",
+           "make_env", "make_vec_env", "train_instance_seed"]
 
 ENV_IDS = {"mapf": "RailgunMAPF-v0", "lmapf": "RailgunLMAPF-v0"}
-@dataclass
-class FinetuneConfig:
-    """Settings of one fine-tuning run (defaults: a small maze MAPF setting that runs on a laptop CPU)."""
 
-    env: str = "mapf"
-    map: str = "maze"
-    num_agents: int = 16
-    height: int | None = 16
-    width: int | None = 16
-    generator_kwargs: dict = field(default_factory=dict)
-    episode_steps: int = 64
-    n_envs: int = 4
-    seed: int = 0
-    timesteps: int = 20_000
-    max_seconds: float | None = None
-    learning_rate: float = 3e-5
-    n_steps: int = 64
-    batch_size: int = 64
-    n_epochs: int = 4
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    target_kl: float | None = 0.05
-    value_hidden: int = 128
-    value_grad_to_unet: bool = False
-    value_lr_scale: float = 10.0
-    joint_log_prob: bool = False
-    kl_coef: float = 0.1
-    critic_warmup: int = 4096
-    device: str = "cpu"
+
+def _kl_limit(text: str) -> float | None:
+    """``--target-kl``: a KL limit, or None (never stop early) for a value <= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    return value if value > 0 else None
+
+
+@dataclass
+class FinetuneConfig(PPOConfig):
+    """Settings of one fine-tuning run (defaults: a small maze MAPF setting that runs on a laptop CPU); the
+    flags of ``railgun finetune`` are generated from these fields."""
+
+    env: str = setting("mapf", "mapf: RailgunMAPF-v0, lmapf: RailgunLMAPF-v0", choices=tuple(sorted(ENV_IDS)))
+    clip_range: float = setting(0.2, "PPO clip range of the probability ratio")
+    vf_coef: float = setting(0.5, "weight of the value loss")
+    max_grad_norm: float = setting(0.5, "gradient norm clipping")
+    target_kl: float | None = setting(0.05, "stop an update's epochs early above this KL (<= 0: never)",
+                                      type=_kl_limit)
+    value_hidden: int = setting(128, "width of the value head's hidden layer")
+    value_grad_to_unet: bool = setting(False, "let the value loss train the U-Net too")
+    value_lr_scale: float = setting(10.0, "the value head's learning rate over the U-Net's")
+    joint_log_prob: bool = setting(False, "PPO ratio of the joint action (sum over agents) instead of the agents' "
+                                          "geometric mean")
+    kl_coef: float = setting(0.1, "weight of the KL divergence to the initial policy")
+    critic_warmup: int = setting(4096, "env steps with the U-Net frozen while the value head learns")
 
     def __post_init__(self) -> None:
-        if self.env not in ENV_IDS:
-            raise RLConfigError(f"env must be one of {sorted(ENV_IDS)}, got {self.env!r}")
-        for name in ("num_agents", "episode_steps", "n_envs", "n_steps", "batch_size", "n_epochs"):
-            if int(getattr(self, name)) < 1:
-                raise RLConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.timesteps < 0:
-            raise RLConfigError(f"timesteps must be >= 0, got {self.timesteps}")
+        super().__post_init__()
         if self.kl_coef < 0 or self.ent_coef < 0 or self.critic_warmup < 0:
             raise RLConfigError(f"kl_coef, ent_coef and critic_warmup must be >= 0, got {self.kl_coef}, "
                                 f"{self.ent_coef}, {self.critic_warmup}")
-        if self.n_envs > 64:
-            raise RLConfigError(f"n_envs must be <= 64, got {self.n_envs}")
 
     def env_kwargs(self) -> dict:
         """Keyword arguments of ``gym.make`` for this run's env (seed excluded)."""
-        gk = dict(self.generator_kwargs)
-        from railgun_env.envs import GENERATOR_KINDS
-
-        if self.map in GENERATOR_KINDS and self.map != "warehouse":
-            if self.height is not None:
-                gk.setdefault("height", int(self.height))
-            if self.width is not None:
-                gk.setdefault("width", int(self.width))
         return {"map": self.map, "num_agents": int(self.num_agents), "episode_steps": int(self.episode_steps),
-                "generator_kwargs": gk or None}
+                "generator_kwargs": self.generator_arguments()}
 
 
 class _ScaledReward(gym.RewardWrapper):
@@ -222,61 +202,20 @@ def finetune(init: str | Path | None, out: str | Path, cfg: FinetuneConfig | Non
 
 # ---------------------------------------------------------------------------------------------- CLI
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``railgun finetune``."""
-    d = FinetuneConfig()
+    """Arguments of ``railgun finetune``: ``--init``, ``--out`` and the `FinetuneConfig` fields' (`add_ppo_arguments`)."""
     parser.add_argument("--init", default=None, help="supervised checkpoint folder to start from (default: shipped weights)")
     parser.add_argument("--out", required=True, help="checkpoint folder to write")
-    parser.add_argument("--timesteps", type=int, default=d.timesteps, help="env steps (summed over the envs)")
-    parser.add_argument("--minutes", type=float, default=None, help="also stop after this much wall-clock time")
-    parser.add_argument("--env", choices=sorted(ENV_IDS), default=d.env, help="mapf: RailgunMAPF-v0, lmapf: RailgunLMAPF-v0")
-    parser.add_argument("--map", default=d.map, help="generator kind (maze, random, warehouse, puzzle) or a map file")
-    parser.add_argument("--num-agents", type=int, default=d.num_agents)
-    parser.add_argument("--height", type=int, default=d.height, help="generated map height (maze, random, puzzle)")
-    parser.add_argument("--width", type=int, default=d.width, help="generated map width (maze, random, puzzle)")
-    parser.add_argument("--generator-kwargs", type=json.loads, default={}, help='extra generator arguments as JSON, e.g. \'{"density": 0.2}\'')
-    parser.add_argument("--episode-steps", type=int, default=d.episode_steps)
-    parser.add_argument("--n-envs", type=int, default=d.n_envs)
-    parser.add_argument("--seed", type=int, default=d.seed)
-    parser.add_argument("--lr", type=float, default=d.learning_rate)
-    parser.add_argument("--n-steps", type=int, default=d.n_steps, help="rollout length per env per PPO update")
-    parser.add_argument("--batch-size", type=int, default=d.batch_size)
-    parser.add_argument("--n-epochs", type=int, default=d.n_epochs)
-    parser.add_argument("--gamma", type=float, default=d.gamma)
-    parser.add_argument("--ent-coef", type=float, default=d.ent_coef)
-    parser.add_argument("--clip-range", type=float, default=d.clip_range)
-    parser.add_argument("--target-kl", type=float, default=d.target_kl, help="stop an update's epochs early above this KL (<= 0: never)")
-    parser.add_argument("--kl-coef", type=float, default=d.kl_coef, help="weight of the KL divergence to the initial policy")
-    parser.add_argument("--critic-warmup", type=int, default=d.critic_warmup,
-                        help="env steps with the U-Net frozen while the value head learns")
-    parser.add_argument("--value-grad-to-unet", action="store_true", help="let the value loss train the U-Net too")
-    parser.add_argument("--joint-log-prob", action="store_true",
-                        help="PPO ratio of the joint action (sum over agents) instead of the agents' geometric mean")
-    parser.add_argument("--device", default=d.device)
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_ppo_arguments(parser, FinetuneConfig)
 
 
 def config_from_args(args: argparse.Namespace) -> FinetuneConfig:
     """The `FinetuneConfig` of parsed ``railgun finetune`` arguments."""
-    return FinetuneConfig(
-        env=args.env, map=args.map, num_agents=args.num_agents, height=args.height, width=args.width,
-        generator_kwargs=dict(args.generator_kwargs), episode_steps=args.episode_steps, n_envs=args.n_envs,
-        seed=args.seed, timesteps=args.timesteps, max_seconds=None if args.minutes is None else 60.0 * args.minutes,
-        learning_rate=args.lr, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
-        gamma=args.gamma, ent_coef=args.ent_coef, clip_range=args.clip_range,
-        target_kl=args.target_kl if args.target_kl and args.target_kl > 0 else None,
-        value_grad_to_unet=args.value_grad_to_unet, joint_log_prob=args.joint_log_prob, device=args.device,
-        kl_coef=args.kl_coef, critic_warmup=args.critic_warmup,
-    )
+    return ppo_config_from_args(FinetuneConfig, args)
 
 
 def main(args: argparse.Namespace) -> int:
     """Run ``railgun finetune``; prints the run summary as JSON."""
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
-    summary = finetune(args.init, args.out, config_from_args(args), progress=not args.no_progress)
-    print(json.dumps(summary))
-    return 0
+    return run_ppo_command(args, lambda progress: finetune(args.init, args.out, config_from_args(args), progress))
 
 
 if __name__ == "__main__":
