@@ -100,19 +100,30 @@ def test_short_run_checkpoints_and_resume(data, tmp_path):
     assert float(rows_whole[1]["train_loss"]) < 1.609  # below the loss of uniform logits, log(5)
 
 
-def _ddp_reference_step(data: Path, init: Path, world: int, per_rank: int, lr: float, average: bool) -> dict:
+def _ddp_reference_step(data: Path, init: Path, world: int, per_rank: int, lr: float,
+                        average: bool) -> tuple[dict, dict]:
     """One training step by hand: the U-Net from ``init`` in training mode, each rank's batch (the samples
     torch's DistributedSampler gives it in epoch 0) through it on its own (BatchNorm statistics per rank, as
     DDP without SyncBatchNorm), the ranks' gradients averaged (``average``; else rank 0's alone, as without
-    synchronisation), clipped, one AdamW step at the schedule's first rate. Returns the parameters."""
-    from torch.utils.data import DistributedSampler
-
+    synchronisation), clipped, one AdamW step at the schedule's first rate. Returns the parameters and the
+    clipped gradients (one thread, as the torchrun ranks)."""
     from railgun_policy.data.dataset import ExpertDataset
 
     cfg = TrainConfig(data=str(data), out="", preset="tiny", lr=lr, warmup_steps=1)
     ds = ExpertDataset(data, "train", None, augment=cfg.augment, val_fraction=cfg.val_fraction, seed=cfg.seed)
     ds.set_epoch(0)
     model = RailgunPolicy.from_pretrained(init, device="cpu").model.train()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _reference_step(ds, model, cfg, world, per_rank, lr, average)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _reference_step(ds, model, cfg, world: int, per_rank: int, lr: float, average: bool) -> tuple[dict, dict]:
+    from torch.utils.data import DistributedSampler
+
     grads = []
     for rank in range(world if average else 1):
         sampler = DistributedSampler(ds, world, rank, shuffle=True, seed=cfg.seed)
@@ -126,8 +137,9 @@ def _ddp_reference_step(data: Path, init: Path, world: int, per_rank: int, lr: f
         p.grad = sum(g) / len(g)
     torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
     opt = torch.optim.AdamW(model.parameters(), lr=lr_at(0, 1, lr, 1), betas=(0.9, 0.999), weight_decay=cfg.weight_decay)
+    clipped = {k: v.grad.detach().clone() for k, v in model.named_parameters()}
     opt.step()
-    return {k: v.detach() for k, v in model.named_parameters()}
+    return {k: v.detach() for k, v in model.named_parameters()}, clipped
 
 
 def test_one_ddp_step_with_two_cpu_processes(data, tmp_path):
@@ -147,12 +159,16 @@ def test_one_ddp_step_with_two_cpu_processes(data, tmp_path):
     assert policy.meta["metrics"]["step"] == 1
     got = {k: v.detach() for k, v in policy.model.named_parameters()}
     start = {k: v.detach() for k, v in RailgunPolicy.from_pretrained(tmp_path / "init" / "last").model.named_parameters()}
-    expected = _ddp_reference_step(data, tmp_path / "init" / "last", 2, 4, 1e-2, average=True)
-    alone = _ddp_reference_step(data, tmp_path / "init" / "last", 2, 4, 1e-2, average=False)
+    expected, grad = _ddp_reference_step(data, tmp_path / "init" / "last", 2, 4, 1e-2, average=True)
+    alone, _ = _ddp_reference_step(data, tmp_path / "init" / "last", 2, 4, 1e-2, average=False)
     moved = max(float((got[k] - start[k]).abs().max()) for k in got)
     assert moved > 5e-3  # the step did change the weights (about lr = 1e-2 per weight: AdamW's first step)
     for k in expected:
-        torch.testing.assert_close(got[k], expected[k], atol=1e-5, rtol=1e-4)
+        # AdamW's first step moves a weight by lr * g / (|g| + eps): where |g| is near eps (1e-8) the
+        # summation order of the two processes' gradients decides it, elsewhere it is lr * sign(g)
+        firm = grad[k].abs() > 1e-6
+        torch.testing.assert_close(got[k][firm], expected[k][firm], atol=1e-5, rtol=1e-4)
+        assert float((got[k] - start[k]).abs().max()) <= 1.01e-2 + 1e-6  # no weight moves more than lr
     assert max(float((alone[k] - expected[k]).abs().max()) for k in expected) > 5e-3  # synchronisation matters
 
 
