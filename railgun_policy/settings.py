@@ -128,8 +128,12 @@ class LifelongLaCAMConfig:
         "lacam-lifelong: LaCAM* refinement turns after the first plan (0: the first plan)")
     replan_time_limit: float = setting(2.0,
         "lacam-lifelong: seconds per re-plan (a safety net; the node and turn budgets keep runs deterministic)")
+    carry_priorities: bool = setting(False,
+        "lacam-lifelong: each re-plan's PIBT priorities start from the steps since each agent's last goal "
+        "(step-wise PIBT's precedence kept across re-plans)")
 
     def __post_init__(self) -> None:
+        _check_bool(self, "carry_priorities")
         _check_int(self, "replan_every", minimum=1)
         _check_int(self, "replan_node_limit", minimum=1)
         _check_int(self, "replan_refine_turns", minimum=0)

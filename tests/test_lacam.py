@@ -350,3 +350,26 @@ def test_lns_with_a_deadline_never_raises_lateness_and_keeps_solutions_valid():
         assert now <= last
         last = now
     assert ref.lateness == 0 and ref.makespan <= 14
+
+
+@pytest.mark.parametrize("first", [0, 1])
+def test_carried_priorities_decide_who_crosses_first(first):
+    """5x5 open grid, agent 0 goes (0,2) -> (4,2), agent 1 goes (2,0) -> (2,4): both reach (2,2) at step 2
+    on a shortest path, so in the first plan (PIBT-like) the agent with the higher carried priority keeps its
+    4-step path and the other one costs more than 4."""
+    grid = parse_pogema_map("\n".join(["....."] * 5))
+    inst = Instance(grid, [[0, 2], [2, 0]], [[4, 2], [2, 4]])
+    priorities = np.zeros(2)
+    priorities[first] = 10
+    sol = LaCAM(anytime=False).plan(inst, time_limit=10.0, seed=0, priorities=priorities)
+    assert sol.solved
+    validate_solution(inst, sol.paths, allow_trailing=True)
+    arrival = [int(np.flatnonzero((sol.paths[:, i] == inst.goals[i]).all(axis=1))[0]) for i in range(2)]
+    assert arrival[first] == 4 and arrival[1 - first] > 4
+
+
+@pytest.mark.parametrize("bad", [[1.0], [1.0, -1.0], [0.5, 0.0], [np.nan, 0.0]])
+def test_carried_priorities_are_checked(bad):
+    inst = Instance(parse_pogema_map("...\n..."), [[0, 0], [1, 2]], [[0, 2], [1, 0]])
+    with pytest.raises(ValueError, match="priorities must be 2 non-negative integers"):
+        LaCAM().plan(inst, time_limit=1.0, priorities=bad)

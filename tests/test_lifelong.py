@@ -58,8 +58,9 @@ def test_collision_free_with_shared_goals_under_strict_rules():
     cells = big[rng.permutation(len(big))[:24]]
     goals = np.repeat(big[rng.permutation(len(big))[:6]], 4, axis=0)  # 6 goal cells, 4 agents each
     inst = Instance(grid, cells, goals)
-    for k in (1, 4):
-        sim, policy = _run(inst, LifelongLaCAMConfig(replan_every=k, replan_node_limit=5000), steps=48)
+    for k, carry in ((1, False), (4, False), (4, True)):
+        config = LifelongLaCAMConfig(replan_every=k, replan_node_limit=5000, carry_priorities=carry)
+        sim, policy = _run(inst, config, steps=48)
         assert sim.arrivals >= 24 and sim.a_collisions == 0 and sim.o_collisions == 0
         assert policy.stats["planned"] >= 1
 
@@ -80,6 +81,21 @@ def test_deterministic_for_a_seed_under_a_node_budget():
         return np.stack(out)
 
     assert np.array_equal(positions(0), positions(0))
+
+
+def test_steps_since_goal_counted_as_pibt_priorities():
+    """1x5 corridor, goals alternating between its ends (4 steps per goal): the count seen by each re-plan is
+    the steps since the last goal, 0 on the step a goal is reached, so with k = 1 the re-plans see 0, 1, 2, 3,
+    0, 1, ..."""
+    grid = parse_pogema_map(".....")
+    seq = [[0, 4] if j % 2 == 0 else [0, 0] for j in range(8)]
+    inst = Instance(grid, [[0, 0]], [[0, 4]], goal_sequences=[seq])
+    sim = Simulator(inst, collision_system="strict", on_target="restart", max_episode_steps=12)
+    policy, seen = LifelongLaCAM(replan_every=1, carry_priorities=True), []
+    while not sim.done:
+        sim.step(policy.act(sim))
+        seen.append(int(policy._since_goal[0]))
+    assert seen == [0, 1, 2, 3] * 3 and sim.arrivals == 3
 
 
 def test_distinct_goals_hand_worked():

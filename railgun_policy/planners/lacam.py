@@ -170,7 +170,8 @@ class _Search:
 
     def __init__(self, instance, rng: np.random.Generator, swap: bool, pibt_runs: int, restart_rate: float,
                  aside: bool = False, guide: Guide | None = None, guide_radius: int = 0, guide_refine: bool = True,
-                 distance_runs: int = 0, guide_time_cap: float = float("inf")) -> None:
+                 distance_runs: int = 0, guide_time_cap: float = float("inf"),
+                 priorities: np.ndarray | None = None) -> None:
         obstacles = instance.grid.obstacles
         h_, w_ = obstacles.shape
         n = instance.num_agents
@@ -204,6 +205,8 @@ class _Search:
 
         d0 = self.dist[np.arange(n), C0].astype(np.float64)
         pri0 = (d0 + rng.random(n)) / (d0.max(initial=0.0) + 1.0)
+        if priorities is not None:
+            pri0 = pri0 + priorities
         order0 = np.argsort(-pri0, kind="stable").astype(np.int64)
         self.H_init = _HNode(C0, None, 0, int(d0.sum()), pri0, order0)
         self.explored: dict[bytes, _HNode] = {C0.tobytes(): self.H_init}
@@ -401,7 +404,7 @@ class LaCAM:
         self.respect_episode_limit = respect_episode_limit
 
     def plan(self, instance, time_limit: float = 1.0, seed: int = 0, node_limit: int | None = None,
-             guide: Guide | None = None, algo: str | None = None) -> Solution:
+             guide: Guide | None = None, algo: str | None = None, priorities: np.ndarray | None = None) -> Solution:
         """Solve ``instance`` (validated first: `InstanceError` on bad input) within ``time_limit`` seconds
         and at most ``node_limit`` high-level nodes. Never raises for a time-out: the status says so.
         The result is deterministic for a seed (and a deterministic guide) when the search ends by exhaustion,
@@ -410,7 +413,9 @@ class LaCAM:
         ``guide``: preference orders for the configurations the search expands (`guide.Guide`, bound to this
         instance; None: distance preferences, i.e. LaCAM). The time limit is checked between guide calls, so a
         search may overrun it by one call. ``algo``: the name stored in the result (default ``"lacam"``, or
-        ``"guided-lacam"`` with a guide).
+        ``"guided-lacam"`` with a guide). ``priorities``: ``(N,)`` non-negative integers added to the root's
+        PIBT priorities (whose fractional part stays LaCAM's distance order), e.g. a re-planning caller's steps
+        since each agent's last goal, so that the plan keeps step-wise PIBT's precedence of long-waiting agents.
 
         ``info`` holds ``iterations``, ``explored``, ``anytime`` (``(seconds, soc, makespan)`` of the first
         solution and of each improvement: about what a shorter time limit would have returned) and, with a
@@ -425,7 +430,8 @@ class LaCAM:
         search = _Search(instance, rng, self.swap, self.pibt_runs, self.restart_rate, aside=self.aside, guide=guide,
                          guide_radius=self.guide_radius, guide_refine=self.guide_refine,
                          distance_runs=self.distance_runs,
-                         guide_time_cap=float("inf") if self.guide_share is None else self.guide_share * float(time_limit))
+                         guide_time_cap=float("inf") if self.guide_share is None else self.guide_share * float(time_limit),
+                         priorities=_check_priorities(priorities, instance.num_agents))
         goals, w = instance.goals, search.w
 
         def to_paths(cells: np.ndarray) -> np.ndarray:
@@ -504,6 +510,15 @@ def lateness(paths: np.ndarray, goals: np.ndarray, deadline_step: int | None) ->
     if deadline_step is None or len(paths) == 0:
         return 0
     return int(np.maximum(pogema_costs(paths, goals) - int(deadline_step), 0).sum())
+
+
+def _check_priorities(priorities, n: int) -> np.ndarray | None:
+    if priorities is None:
+        return None
+    out = np.asarray(priorities, dtype=np.float64)
+    if out.shape != (n,) or not np.all(np.isfinite(out)) or np.any(out < 0) or np.any(out != np.floor(out)):
+        raise ValueError(f"priorities must be {n} non-negative integers (one per agent), got shape {out.shape}")
+    return out
 
 
 def plan(instance, time_limit: float = 1.0, seed: int = 0, node_limit: int | None = None, **options) -> Solution:

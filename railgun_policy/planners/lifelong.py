@@ -69,7 +69,7 @@ class LifelongLaCAM:
     name = "lacam-lifelong"
 
     def __init__(self, replan_every: int = 4, replan_node_limit: int = 20000, replan_refine_turns: int = 4,
-                 replan_time_limit: float = 2.0, seed: int = 0) -> None:
+                 replan_time_limit: float = 2.0, carry_priorities: bool = False, seed: int = 0) -> None:
         for name, value in (("replan_every", replan_every), ("replan_node_limit", replan_node_limit)):
             if int(value) != value or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -79,6 +79,7 @@ class LifelongLaCAM:
             raise ValueError(f"replan_time_limit must be > 0, got {replan_time_limit!r}")
         self.replan_every, self.replan_node_limit = int(replan_every), int(replan_node_limit)
         self.replan_refine_turns, self.replan_time_limit = int(replan_refine_turns), float(replan_time_limit)
+        self.carry_priorities = bool(carry_priorities)
         self.planner = LaCAM(anytime=self.replan_refine_turns > 0, refine_turns=self.replan_refine_turns,
                              respect_episode_limit=False)
         self.seed = seed
@@ -92,6 +93,8 @@ class LifelongLaCAM:
         self._plan: np.ndarray | None = None  # (k', N, 2) positions still to visit
         self._next = 0
         self._replans = 0
+        self._since_goal: np.ndarray | None = None  # steps since each agent's last goal (carry_priorities)
+        self._goals_seen: np.ndarray | None = None
         self.stats = {"replans": 0, "planned": 0, "pibt_steps": 0}
 
     def _replan(self, sim) -> None:
@@ -102,7 +105,8 @@ class LifelongLaCAM:
         seed = int(np.random.SeedSequence([int(self.seed) & 0xFFFFFFFF, self._replans]).generate_state(1)[0])
         self._replans += 1
         self.stats["replans"] += 1
-        sol = self.planner.plan(window, time_limit=self.replan_time_limit, seed=seed, node_limit=self.replan_node_limit)
+        sol = self.planner.plan(window, time_limit=self.replan_time_limit, seed=seed, node_limit=self.replan_node_limit,
+                                priorities=self._since_goal if self.carry_priorities else None)
         self._plan, self._next = None, 0
         if sol.solved:
             self.stats["planned"] += 1
@@ -114,6 +118,7 @@ class LifelongLaCAM:
         if sim.t == 0 and (self._replans or self.stats["pibt_steps"]):
             self.reset()
         pos = sim.positions
+        self._count_steps_since_goal(sim.goal_cells)
         if self._plan is None or self._next >= len(self._plan) or (
                 self._next > 0 and not np.array_equal(self._plan[self._next - 1], pos)):
             self._replan(sim)
@@ -123,3 +128,14 @@ class LifelongLaCAM:
         nxt = self._plan[self._next]
         self._next += 1
         return actions_from_moves(pos, nxt)
+
+    def _count_steps_since_goal(self, goal_cells: np.ndarray) -> None:
+        """Steps since each agent's last goal: 0 on the step its goal changed (it reached the previous one),
+        else one more than before (PIBT's priority increment)."""
+        goal_cells = np.asarray(goal_cells)
+        if self._since_goal is None or len(self._since_goal) != len(goal_cells):
+            self._since_goal = np.zeros(len(goal_cells), dtype=np.int64)
+        else:
+            reached = goal_cells != self._goals_seen
+            self._since_goal = np.where(reached, 0, self._since_goal + 1)
+        self._goals_seen = goal_cells.copy()
