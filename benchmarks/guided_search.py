@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from collections import defaultdict
@@ -38,6 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from railgun_env import load_pogema_instances, make_instance  # noqa: E402
+from railgun_env.files import atomic_write  # noqa: E402
 from railgun_policy.planners import SolutionError, validate_solution  # noqa: E402
 from railgun_policy.planners.lacam import LaCAM  # noqa: E402
 
@@ -209,9 +209,7 @@ def plot(curves: dict, path: Path, algos: list[str]) -> None:
     axes[1][0].set_ylabel("SoC / lower bound (solved)")
     axes[0][0].legend(fontsize=8)
     fig.tight_layout()
-    tmp = path.with_name("." + path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
 
 
 def main(argv=None) -> int:
