@@ -128,7 +128,7 @@ class LifelongLaCAMConfig:
         "lacam-lifelong: LaCAM* refinement turns after the first plan (0: the first plan)")
     replan_time_limit: float = setting(2.0,
         "lacam-lifelong: seconds per re-plan (a safety net; the node and turn budgets keep runs deterministic)")
-    carry_priorities: bool = setting(False,
+    carry_priorities: bool = setting(True,
         "lacam-lifelong: each re-plan's PIBT priorities start from the steps since each agent's last goal "
         "(step-wise PIBT's precedence kept across re-plans)")
 

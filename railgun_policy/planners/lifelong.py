@@ -69,7 +69,7 @@ class LifelongLaCAM:
     name = "lacam-lifelong"
 
     def __init__(self, replan_every: int = 4, replan_node_limit: int = 20000, replan_refine_turns: int = 4,
-                 replan_time_limit: float = 2.0, carry_priorities: bool = False, seed: int = 0) -> None:
+                 replan_time_limit: float = 2.0, carry_priorities: bool = True, seed: int = 0) -> None:
         for name, value in (("replan_every", replan_every), ("replan_node_limit", replan_node_limit)):
             if int(value) != value or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
