@@ -131,9 +131,13 @@ class LifelongLaCAMConfig:
     carry_priorities: bool = setting(True,
         "lacam-lifelong: each re-plan's PIBT priorities start from the steps since each agent's last goal "
         "(step-wise PIBT's precedence kept across re-plans)")
+    release_arrivals: bool = setting(False,
+        "lacam-lifelong: an agent that reaches its goal inside a window leaves the plan and heads for its next "
+        "goal with PIBT around the planned moves until the next re-plan")
 
     def __post_init__(self) -> None:
         _check_bool(self, "carry_priorities")
+        _check_bool(self, "release_arrivals")
         _check_int(self, "replan_every", minimum=1)
         _check_int(self, "replan_node_limit", minimum=1)
         _check_int(self, "replan_refine_turns", minimum=0)

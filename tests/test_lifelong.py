@@ -58,8 +58,9 @@ def test_collision_free_with_shared_goals_under_strict_rules():
     cells = big[rng.permutation(len(big))[:24]]
     goals = np.repeat(big[rng.permutation(len(big))[:6]], 4, axis=0)  # 6 goal cells, 4 agents each
     inst = Instance(grid, cells, goals)
-    for k, carry in ((1, False), (4, False), (4, True)):
-        config = LifelongLaCAMConfig(replan_every=k, replan_node_limit=5000, carry_priorities=carry)
+    for k, carry, release in ((1, False, False), (4, False, False), (4, True, False), (4, True, True)):
+        config = LifelongLaCAMConfig(replan_every=k, replan_node_limit=5000, carry_priorities=carry,
+                                     release_arrivals=release)
         sim, policy = _run(inst, config, steps=48)
         assert sim.arrivals >= 24 and sim.a_collisions == 0 and sim.o_collisions == 0
         assert policy.stats["planned"] >= 1
@@ -81,6 +82,21 @@ def test_deterministic_for_a_seed_under_a_node_budget():
         return np.stack(out)
 
     assert np.array_equal(positions(0), positions(0))
+
+
+@pytest.mark.parametrize("release, arrivals", [(False, 4), (True, 10)])
+def test_released_arrivals_move_on_inside_the_window(release, arrivals):
+    """1x9 corridor, k = 8: agent 0 shuttles between cells 0 and 1, agent 1 between 8 and 4 (4 steps a trip),
+    apart. Each plan lasts 4 steps (agent 1's trip). Following the plan, agent 0 waits on its goal until the
+    next re-plan: 2 goals each in 8 steps. Released, agent 0 reaches a goal every step: 8 + 2."""
+    grid = parse_pogema_map(".........")
+    seqs = [[[0, 1] if j % 2 == 0 else [0, 0] for j in range(12)],
+            [[0, 4] if j % 2 == 0 else [0, 8] for j in range(12)]]
+    inst = Instance(grid, [[0, 0], [0, 8]], [[0, 1], [0, 4]], goal_sequences=seqs)
+    sim, policy = _run(inst, LifelongLaCAMConfig(replan_every=8, release_arrivals=release), steps=8)
+    assert sim.arrivals == arrivals and policy.stats["pibt_steps"] == 0
+    # released during steps 1-3 and 5-7 (re-plans at 0 and 4)
+    assert policy.stats["released_steps"] == (6 if release else 0) and policy.stats["replans"] == 2
 
 
 def test_steps_since_goal_counted_as_pibt_priorities():

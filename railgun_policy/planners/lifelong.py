@@ -18,7 +18,7 @@ from railgun_env import Instance
 from railgun_env.distance import UNREACHABLE, DistanceCache
 
 from .lacam import LaCAM
-from .pibt import PIBTPolicy, actions_from_moves
+from .pibt import PIBTPolicy, actions_from_moves, distance_preferences_kernel, neighbor_table, pibt_step
 
 
 def distinct_goals(cells: np.ndarray, goal_cells: np.ndarray, distances: DistanceCache, width: int) -> np.ndarray:
@@ -69,7 +69,8 @@ class LifelongLaCAM:
     name = "lacam-lifelong"
 
     def __init__(self, replan_every: int = 4, replan_node_limit: int = 20000, replan_refine_turns: int = 4,
-                 replan_time_limit: float = 2.0, carry_priorities: bool = True, seed: int = 0) -> None:
+                 replan_time_limit: float = 2.0, carry_priorities: bool = True, release_arrivals: bool = False,
+                 seed: int = 0) -> None:
         for name, value in (("replan_every", replan_every), ("replan_node_limit", replan_node_limit)):
             if int(value) != value or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -79,7 +80,8 @@ class LifelongLaCAM:
             raise ValueError(f"replan_time_limit must be > 0, got {replan_time_limit!r}")
         self.replan_every, self.replan_node_limit = int(replan_every), int(replan_node_limit)
         self.replan_refine_turns, self.replan_time_limit = int(replan_refine_turns), float(replan_time_limit)
-        self.carry_priorities = bool(carry_priorities)
+        self.carry_priorities, self.release_arrivals = bool(carry_priorities), bool(release_arrivals)
+        self._grid: tuple[np.ndarray, np.ndarray] | None = None  # (obstacles, neighbor table)
         self.planner = LaCAM(anytime=self.replan_refine_turns > 0, refine_turns=self.replan_refine_turns,
                              respect_episode_limit=False)
         self.seed = seed
@@ -95,7 +97,10 @@ class LifelongLaCAM:
         self._replans = 0
         self._since_goal: np.ndarray | None = None  # steps since each agent's last goal (carry_priorities)
         self._goals_seen: np.ndarray | None = None
-        self.stats = {"replans": 0, "planned": 0, "pibt_steps": 0}
+        self._planned_goals: np.ndarray | None = None  # the simulator's goals at the last re-plan
+        self._released_mask: np.ndarray | None = None  # agents handed a new goal since the last re-plan
+        self._rng = np.random.default_rng(self.seed)
+        self.stats = {"replans": 0, "planned": 0, "pibt_steps": 0, "released_steps": 0}
 
     def _replan(self, sim) -> None:
         inst = sim.instance
@@ -108,6 +113,8 @@ class LifelongLaCAM:
         sol = self.planner.plan(window, time_limit=self.replan_time_limit, seed=seed, node_limit=self.replan_node_limit,
                                 priorities=self._since_goal if self.carry_priorities else None)
         self._plan, self._next = None, 0
+        self._planned_goals = np.asarray(sim.goal_cells).copy()
+        self._released_mask = np.zeros(len(self._planned_goals), dtype=bool)
         if sol.solved:
             self.stats["planned"] += 1
             paths = sol.paths[1: self.replan_every + 1]
@@ -119,15 +126,62 @@ class LifelongLaCAM:
             self.reset()
         pos = sim.positions
         self._count_steps_since_goal(sim.goal_cells)
+        released = self._released(sim)
+        on_plan = ~released
         if self._plan is None or self._next >= len(self._plan) or (
-                self._next > 0 and not np.array_equal(self._plan[self._next - 1], pos)):
+                self._next > 0 and not np.array_equal(self._plan[self._next - 1][on_plan], pos[on_plan])):
             self._replan(sim)
+            released = np.zeros(len(pos), dtype=bool)
         if self._plan is None:
             self.stats["pibt_steps"] += 1
             return self._fallback.act(sim)
         nxt = self._plan[self._next]
         self._next += 1
-        return actions_from_moves(pos, nxt)
+        if not released.any():
+            return actions_from_moves(pos, nxt)
+        try:
+            actions = self._step_around_plan(sim, nxt, released)
+        except ValueError:  # a planned move into a cell its released occupant cannot leave: plan again now
+            self._replan(sim)
+            if self._plan is None:
+                self.stats["pibt_steps"] += 1
+                return self._fallback.act(sim)
+            self._next = 1
+            return actions_from_moves(pos, self._plan[0])
+        self.stats["released_steps"] += 1
+        return actions
+
+    def _released(self, sim) -> np.ndarray:
+        """``(N,)`` bool: agents handed a new goal since the last re-plan (with ``release_arrivals``; once
+        released an agent stays so until the next re-plan, even if its goal stream returns to the planned goal)."""
+        n = len(sim.goal_cells)
+        if not self.release_arrivals or self._planned_goals is None or len(self._planned_goals) != n:
+            return np.zeros(n, dtype=bool)
+        self._released_mask |= np.asarray(sim.goal_cells) != self._planned_goals
+        return self._released_mask.copy()
+
+    def _step_around_plan(self, sim, planned_next: np.ndarray, released: np.ndarray) -> np.ndarray:
+        """One PIBT step in which the agents on the plan make its moves (fixed) and the released ones head for
+        their new goals (distance preferences, swap rule, priorities from the steps since their last goal).
+        Raises ValueError when the fixed moves cannot be completed to a collision-free configuration."""
+        obstacles = sim.instance.grid.obstacles
+        if self._grid is None or self._grid[0] is not obstacles:
+            self._grid = (obstacles, neighbor_table(obstacles))
+        nbr = self._grid[1]
+        store = sim.instance.distances
+        cells = np.asarray(sim.cells, dtype=np.int32)
+        goal_cells = np.asarray(sim.goal_cells, dtype=np.int32)
+        n, w = len(cells), sim.width
+        costs = store.neighbour_costs(goal_cells, cells)
+        prefs = np.empty((n, 5), dtype=np.int64)
+        distance_preferences_kernel(cells, nbr, costs, self._rng.random((n, 5)), prefs)
+        h_max = costs[:, 0][costs[:, 0] < UNREACHABLE].max(initial=0)
+        priorities = self._since_goal + np.minimum(costs[:, 0], h_max) / (h_max + 1.0)
+        fixed = np.where(released[:, None], -1, planned_next)
+        goals = np.stack([goal_cells // w, goal_cells % w], axis=1)
+        _, actions = pibt_step(obstacles, sim.positions, prefs, priorities, fixed=fixed, goals=goals,
+                               distances=store, swap=True, nbr=nbr)
+        return actions
 
     def _count_steps_since_goal(self, goal_cells: np.ndarray) -> None:
         """Steps since each agent's last goal: 0 on the step its goal changed (it reached the previous one),
