@@ -193,6 +193,92 @@ def test_fov_goal_direction_diagonal():
     assert np.argwhere(o[0, 2]).tolist() == [[4, 3]]
 
 
+def _bfs(obstacles, goal):
+    """Plain-Python BFS distances to ``goal`` (None where unreachable)."""
+    h, w = obstacles.shape
+    dist = [[None] * w for _ in range(h)]
+    dist[goal[0]][goal[1]] = 0
+    queue = [tuple(goal)]
+    for r, c in queue:
+        for nr, nc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
+            if 0 <= nr < h and 0 <= nc < w and not obstacles[nr, nc] and dist[nr][nc] is None:
+                dist[nr][nc] = dist[r][c] + 1
+                queue.append((nr, nc))
+    return dist
+
+
+def _reference_fov(obstacles, positions, goals, visible, r):
+    """The field-of-view observation of each agent from its definition (`FovBuilder`), one BFS per agent."""
+    h, w = obstacles.shape
+    s = 2 * r + 1
+    out = np.zeros((len(positions), 4, s, s), np.float32)
+    shown = {tuple(p) for p, v in zip(positions.tolist(), visible) if v}
+    for i, ((pr, pc), goal) in enumerate(zip(positions.tolist(), goals.tolist())):
+        dist = _bfs(obstacles, goal)
+        d0 = dist[pr][pc]
+        for a in range(s):
+            for b in range(s):
+                cr, cc = pr - r + a, pc - r + b
+                inside = 0 <= cr < h and 0 <= cc < w
+                out[i, 0, a, b] = 1.0 if not inside or obstacles[cr, cc] else 0.0
+                out[i, 1, a, b] = 1.0 if inside and (cr, cc) in shown and (cr, cc) != (pr, pc) else 0.0
+                d = dist[cr][cc] if inside else None
+                out[i, 3, a, b] = 1.0 if d is None or d0 is None else np.clip(np.float32(d - d0) * np.float32(1 / (2 * r)), -1, 1)
+        # the goal, or the window cell nearest to where the line towards it leaves the window: the rounding
+        # of an exact tie (x.5) is left to the kernel's floating point, so both cells are allowed there
+        dr, dc = goal[0] - pr, goal[1] - pc
+        far = max(abs(dr), abs(dc))
+        options = [(dr,), (dc,)]
+        if far > r:
+            options = [{(2 * x * r + far) // (2 * far), (2 * x * r + far - 1) // (2 * far)} for x in (dr, dc)]
+        out[i, 2] = np.nan
+        for gr in options[0]:
+            for gc in options[1]:
+                out[i, 2, gr + r, gc + r] = 1.0
+    return out
+
+
+def _assert_fov_equal(got, want):
+    """Channels 0, 1 and 3 equal; channel 2 one 1 per agent, where ``want`` allows it (1) or is unset (NaN)."""
+    np.testing.assert_array_equal(got[:, [0, 1, 3]], want[:, [0, 1, 3]])
+    goal, allowed = got[:, 2], want[:, 2] == 1.0
+    assert ((goal == 0.0) | (goal == 1.0)).all() and (goal.sum(axis=(1, 2)) == 1.0).all()
+    assert (allowed | (goal == 0.0)).all(), np.argwhere(~allowed & (goal == 1.0))[:3]
+
+
+@pytest.mark.parametrize("kind, seed", [("random", 0), ("random", 1), ("maze", 2), ("maze", 3), ("warehouse", 4)])
+def test_fov_observation_matches_a_bfs_per_agent(kind, seed):
+    """The observations of all agents equal the definition computed with a plain BFS per agent: on random maps,
+    mazes (walls split windows into parts joined only outside them), with shared and unreachable goals and
+    hidden (removed) agents."""
+    from railgun_env.distance import DistanceStore
+
+    rng = np.random.default_rng(seed)
+    inst = make_instance(kind, num_agents=24, seed=seed)
+    obs = inst.grid.obstacles.copy()
+    h, w = obs.shape
+    free = np.argwhere(~obs)
+    for step in range(3):
+        pos = free[rng.choice(len(free), 24, replace=False)]
+        goals = free[rng.integers(0, len(free), 24)]
+        goals[:4] = goals[4]  # a shared goal
+        visible = rng.random(24) < 0.8
+        for r in (1, 3, 5):
+            b = FovBuilder(obs, 24, radius=r, distances=DistanceStore(obs))
+            got = b.build(pos[:, 0] * w + pos[:, 1], goals[:, 0] * w + goals[:, 1], visible)
+            _assert_fov_equal(got, _reference_fov(obs, pos, goals, visible, r))
+    # a wall cutting the map in two: goals on the other side are unreachable (cost-to-go all 1)
+    cut = obs.copy()
+    cut[:, w // 2] = True
+    free = np.argwhere(~cut)
+    pos = free[rng.choice(len(free), 24, replace=False)]
+    goals = free[rng.integers(0, len(free), 24)]
+    b = FovBuilder(cut, 24, radius=4, distances=DistanceStore(cut))
+    got = b.build(pos[:, 0] * w + pos[:, 1], goals[:, 0] * w + goals[:, 1])
+    _assert_fov_equal(got, _reference_fov(cut, pos, goals, np.ones(24, bool), 4))
+    assert (got[:, 3] == 1.0).all(axis=(1, 2)).any()
+
+
 def test_gym_map_observation_content():
     env = RailgunGymEnv(grid=HAND_MAP, starts=[[0, 0], [0, 2]], goals=[[2, 0], [0, 11]])
     obs, _ = env.reset()

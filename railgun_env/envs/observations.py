@@ -1,9 +1,9 @@
 """Vectorized observation builders shared by the environments and the baselines.
 
-Distance fields come from a padded `railgun_env.distance.DistanceCache`, so per-agent lookups (one cell,
-the 4 neighbours, a whole field-of-view window) are flat gathers over all agents at once.
+Distances come from the grid's `railgun_env.distance.DistanceStore` (one compact field per distinct goal, no
+per-agent map array).
 - `FovBuilder`: the PettingZoo per-agent local observation, ``(N, 4, 2r+1, 2r+1)`` float32, built for
-  all agents by one numba kernel (a numpy fancy-indexing version was 5x slower at 128 agents).
+  all agents by one numba kernel.
 - `MapBuilder`: the Gymnasium centralized map observation, ``(4, H, W)`` float32, updated in place
   with numpy fancy indexing at the agents' and goals' cells only.
 """
@@ -14,7 +14,7 @@ import numba as nb
 import numpy as np
 from gymnasium import spaces
 
-from ..distance import UNREACHABLE, DistanceCache, distance_store
+from ..distance import UNREACHABLE, DistanceStore, _walk_distance, code_at, distance_store
 
 FOV_CHANNELS = ("obstacles", "agents", "goal", "cost_to_go")
 """Channels of the PettingZoo field-of-view observation, in order."""
@@ -51,42 +51,98 @@ def fov_space(radius: int) -> DescribedBox:
                         f"{', '.join(FOV_CHANNELS[:-1])} in [0, 1]; cost_to_go in [-1, 1]")
 
 
-@nb.njit(cache=True, nogil=True, fastmath=True)
-def _fov_kernel(pcells, pgoals, slots, visible, obstacles, occ, pool, r, wp, out):
-    """Fill ``out`` ``(N, 4, S*S)`` float32 with the field-of-view observations (see `FovBuilder`).
-    ``occ`` is an all-zero uint8 scratch array of the padded grid's size, left all zero on return."""
-    n = pcells.shape[0]
+@nb.njit(cache=True, nogil=True)
+def _window_costs(codes, row, v, goal, d0, r, w, h, win, rel, seen, stack):
+    """``d(cell) - d(centre)`` over the window of radius ``r`` around flat cell ``v`` (exact BFS distances to
+    ``goal`` of field ``row``; ``d0`` the centre's), in ``rel`` over the window framed by one blocked cell
+    (``P = 2r + 3`` per side, window cell ``[a, b]`` at ``(a + 1) * P + b + 1``); ``seen`` (uint8) is 1 where
+    the cell can reach the goal, 0 for obstacles, off-map and unreachable cells; ``win`` (uint8) receives the
+    cells' codes, ``stack`` is scratch. Adjacent reachable cells differ by exactly one, which their codes tell,
+    so each connected part of the window is filled from one cell of known distance: the centre, or a cell
+    whose distance a walk down the codes gives (parts joined only outside the window)."""
     s = 2 * r + 1
+    p = s + 2
+    vr, vc = v // w, v % w
+    for k in range(p * p):
+        win[k] = 3
+        seen[k] = 0
+    for a in range(s):
+        cr = vr - r + a
+        if cr < 0 or cr >= h:
+            continue
+        for b in range(max(0, r - vc), min(s, w + r - vc)):
+            win[(a + 1) * p + b + 1] = code_at(codes, row, cr * w + vc - r + b)
+    centre = (r + 1) * p + r + 1
+    for start in range(-1, p * p):
+        k0 = centre if start < 0 else start
+        if win[k0] == 3 or seen[k0]:
+            continue
+        if start < 0:
+            rel[k0] = 0
+        else:
+            a0, b0 = k0 // p - 1, k0 % p - 1
+            rel[k0] = _walk_distance(codes, row, (vr - r + a0) * w + vc - r + b0, goal, w, h) - d0
+        seen[k0] = 1
+        stack[0] = k0
+        top = 1
+        while top > 0:
+            top -= 1
+            k = stack[top]
+            down = (win[k] + 2) % 3  # the code of a neighbour one step closer to the goal
+            for kk in (k - p, k + p, k - 1, k + 1):  # the frame stops the fill at the window's edge
+                cn = win[kk]
+                if cn == 3 or seen[kk]:
+                    continue
+                rel[kk] = rel[k] - 1 if cn == down else rel[k] + 1
+                seen[kk] = 1
+                stack[top] = kk
+                top += 1
+
+
+@nb.njit(cache=True, nogil=True, fastmath=True)
+def _fov_kernel(cells, goals, rows, d0, visible, obstacles, occ, codes, r, w, h, out):
+    """Fill ``out`` ``(N, 4, S*S)`` float32 with the field-of-view observations (see `FovBuilder`): ``cells`` /
+    ``goals`` flat map cells, ``rows`` the goals' fields in ``codes``, ``d0`` the agents' distances to their
+    goals; ``obstacles`` float32 / ``occ`` uint8 over the map padded by ``r`` on every side (``occ`` all zero,
+    left all zero on return)."""
+    n = cells.shape[0]
+    s = 2 * r + 1
+    wp = w + 2 * r
     centre = r * s + r
     for i in range(n):
         if visible[i]:
-            occ[pcells[i]] = 1
+            occ[(cells[i] // w + r) * wp + cells[i] % w + r] = 1
     inv = np.float32(1.0 / (2 * r))
     one = np.float32(1.0)
+    p = s + 2
+    win = np.empty(p * p, dtype=np.uint8)
+    rel = np.zeros(p * p, dtype=np.int64)
+    seen = np.zeros(p * p, dtype=np.uint8)
+    stack = np.empty(p * p, dtype=np.int64)
     for i in range(n):
-        top_left = pcells[i] - r * wp - r
-        field = pool[slots[i]]
-        d0 = field[pcells[i]]
+        pc = (cells[i] // w + r) * wp + cells[i] % w + r
+        top_left = pc - r * wp - r
         o0, o1, o2, o3 = out[i, 0], out[i, 1], out[i, 2], out[i, 3]
         for a in range(s):
             base = top_left + a * wp
             kb = a * s
             for b in range(s):
-                j = base + b
-                k = kb + b
-                o0[k] = obstacles[j]
-                o1[k] = occ[j]
-                o2[k] = 0.0
-                d = field[j]
-                v = min(max(np.float32(d - d0) * inv, -one), one)
-                o3[k] = one if d >= UNREACHABLE else v
-        if d0 >= UNREACHABLE:
+                o0[kb + b] = obstacles[base + b]
+                o1[kb + b] = occ[base + b]
+                o2[kb + b] = 0.0
+        if d0[i] >= UNREACHABLE:
             o3[:] = one
+        else:
+            _window_costs(codes, rows[i], cells[i], goals[i], d0[i], r, w, h, win, rel, seen, stack)
+            for a in range(s):
+                for b in range(s):
+                    k = (a + 1) * p + b + 1
+                    o3[a * s + b] = min(max(np.float32(rel[k]) * inv, -one), one) if seen[k] else one
         if visible[i]:
             out[i, 1, centre] = 0.0
         # own goal, or where the straight line towards it leaves the window
-        rel_r = pgoals[i] // wp - pcells[i] // wp
-        rel_c = pgoals[i] % wp - pcells[i] % wp
+        rel_r = goals[i] // w - cells[i] // w
+        rel_c = goals[i] % w - cells[i] % w
         far = max(abs(rel_r), abs(rel_c))
         if far > r:
             gr = int(np.floor(rel_r * r / far + 0.5))
@@ -95,7 +151,7 @@ def _fov_kernel(pcells, pgoals, slots, visible, obstacles, occ, pool, r, wp, out
             gr, gc = rel_r, rel_c
         out[i, 2, (gr + r) * s + gc + r] = 1.0
     for i in range(n):
-        occ[pcells[i]] = 0
+        occ[(cells[i] // w + r) * wp + cells[i] % w + r] = 0
 
 
 class FovBuilder:
@@ -105,26 +161,31 @@ class FovBuilder:
       0. obstacles: 1 for blocked cells and cells outside the map;
       1. agents: 1 where another agent stands (the observing agent itself is not shown);
       2. goal: 1 at the agent's own goal if it lies in the window, otherwise at the border cell nearest to
-         where the straight line from the agent to its goal leaves the window (its direction);
-      3. cost-to-go: ``clip((d(cell) - d(centre)) / (2r), -1, 1)`` from the agent's BFS distance field to
-         its current goal, so negative values lie towards the goal; 1 for obstacles, off-map and
-         unreachable cells.
+         where the straight line from the agent to its goal leaves the window (its direction; at an exact tie
+         between two cells the kernel's fast floating point picks one);
+      3. cost-to-go: ``clip((d(cell) - d(centre)) / (2r), -1, 1)`` from the agent's BFS distance to its current
+         goal, so negative values lie towards the goal; 1 for obstacles, off-map and unreachable cells.
 
-    All agents are handled in one numba kernel over flat indices into the padded obstacle map and the
-    padded distance-field pool of a `DistanceCache` (no per-agent Python code).
+    All agents are handled in one numba kernel; the distances come from the grid's `DistanceStore` (``distances``,
+    default `railgun_env.distance.distance_store`): its 2-bit codes give each window's distances relative to the
+    centre, so memory is O(N + H*W) whatever the number of distinct goals.
     """
 
-    def __init__(self, obstacles: np.ndarray, num_agents: int, radius: int = 5) -> None:
+    def __init__(self, obstacles: np.ndarray, num_agents: int, radius: int = 5,
+                 distances: DistanceStore | None = None) -> None:
         if radius < 1:
             raise ValueError(f"observation radius must be >= 1, got {radius}")
         self.radius = r = int(radius)
         self.size = 2 * r + 1
         self.num_agents = num_agents
-        self.fields = DistanceCache(obstacles, pad=r)
-        self.height, self.width = self.fields.height, self.fields.width
-        self.wp = self.fields.wp
-        self._obstacles = self.fields.padded.ravel().astype(np.float32)
-        self._occ = np.zeros(self.fields.field_size, dtype=np.uint8)
+        obstacles = np.ascontiguousarray(obstacles, dtype=np.bool_)
+        self.distances = distances if distances is not None else distance_store(obstacles)
+        if self.distances.obstacles.shape != obstacles.shape or not np.array_equal(self.distances.obstacles, obstacles):
+            raise ValueError("distances must be the DistanceStore of this grid")
+        self.height, self.width = obstacles.shape
+        padded = np.pad(obstacles, r, constant_values=True)
+        self._obstacles = padded.ravel().astype(np.float32)
+        self._occ = np.zeros(padded.size, dtype=np.uint8)
         self._all_visible = np.ones(num_agents, dtype=bool)
 
     def build(self, cells: np.ndarray, goal_cells: np.ndarray, visible: np.ndarray | None = None,
@@ -134,17 +195,22 @@ class FovBuilder:
 
         ``visible`` (default all) marks agents shown to the others (``finish`` mode hides removed agents).
         """
-        fields = self.fields
+        store = self.distances
         n, s = self.num_agents, self.size
-        slots = fields.slots(goal_cells)
+        cells = np.ascontiguousarray(cells, dtype=np.int64).reshape(-1)
+        goal_cells = np.ascontiguousarray(goal_cells, dtype=np.int64).reshape(-1)
+        if cells.shape != (n,) or goal_cells.shape != (n,):
+            raise ValueError(f"expected {n} cells and goals, got {cells.shape[0]} and {goal_cells.shape[0]}")
         if out is None:
             out = np.empty((n, 4, s, s), dtype=np.float32)
         elif out.shape != (n, 4, s, s) or out.dtype != np.float32 or not out.flags.c_contiguous:
             raise ValueError(f"out must be a C-contiguous float32 array of shape {(n, 4, s, s)}")
+        d0 = store.cell_distances(goal_cells, cells)
+        rows = store.slots(goal_cells)  # may grow the pool: read ``codes`` afterwards
         flat = out.reshape(n, 4, s * s)
         vis = self._all_visible if visible is None else np.ascontiguousarray(visible, dtype=bool)
-        _fov_kernel(fields.padded_cells(cells), fields.padded_cells(goal_cells), slots, vis, self._obstacles,
-                    self._occ, fields.pool, self.radius, self.wp, flat)
+        _fov_kernel(cells, goal_cells, rows, d0, vis, self._obstacles, self._occ, store.codes, self.radius,
+                    self.width, self.height, flat)
         return out
 
 
