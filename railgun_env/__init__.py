@@ -7,7 +7,6 @@ collision systems and metrics, and the PettingZoo / Gymnasium environments built
 from .distance import (
     UNREACHABLE,
     DistanceBudgetError,
-    DistanceCache,
     DistanceStore,
     component_labels,
     distance_field,

@@ -3,7 +3,7 @@
 A *state* is: ``obstacles`` ``(H, W)`` bool (True = blocked), ``positions`` ``(N, 2)`` and ``goals`` ``(N, 2)``
 int (row, col), and the agents' cost-to-go, either as distance fields ``(N, H, W)`` int32 to each agent's goal
 (`railgun_env.distance.distance_fields`, `UNREACHABLE` on obstacles / unreachable cells; small maps), a
-`railgun_env.DistanceStore` or `railgun_env.DistanceCache` of the grid, or already gathered *neighbour costs* ``(N, 5)``: the cost-to-go at
+`railgun_env.DistanceStore` of the grid, or already gathered *neighbour costs* ``(N, 5)``: the cost-to-go at
 the agent's cell and at the cells reached by its four moves (see `neighbour_costs`). Only those five values per
 agent are ever read, so the work is O(N + H*W), never O(N*H*W).
 
@@ -58,7 +58,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from railgun_env.distance import UNREACHABLE, DistanceCache, DistanceStore
+from railgun_env.distance import UNREACHABLE, DistanceStore
 from railgun_env.grid import MOVES, NUM_ACTIONS
 
 __all__ = [
@@ -172,7 +172,7 @@ def legal_action_mask(obstacles: np.ndarray, positions: np.ndarray) -> np.ndarra
 
 
 def neighbour_costs(
-    distances: np.ndarray | DistanceStore | DistanceCache,
+    distances: np.ndarray | DistanceStore,
     positions: np.ndarray,
     goals: np.ndarray | None = None,
 ) -> np.ndarray:
@@ -180,31 +180,24 @@ def neighbour_costs(
 
     Column a is the cost at the cell action a leads to (0 = the agent's own cell); moves off the map or into
     obstacles give `UNREACHABLE`. ``distances`` is either ``(N, H, W)`` fields (field i leads to agent i's goal)
-    or a `DistanceStore` / `DistanceCache` of the grid, in which case ``goals`` ``(N, 2)`` picks each agent's
+    or the grid's `DistanceStore`, in which case ``goals`` ``(N, 2)`` picks each agent's
     field (no ``(N, H, W)`` stack is built).
     """
     pos = _as_cells(positions, "positions")
     n = pos.shape[0]
-    if isinstance(distances, (DistanceStore, DistanceCache)):
+    if isinstance(distances, DistanceStore):
         if goals is None:
-            raise FeatureError(f"neighbour_costs with a {type(distances).__name__} needs the agents' goals")
+            raise FeatureError("neighbour_costs with a DistanceStore needs the agents' goals")
         gl = _as_cells(goals, "goals")
         if gl.shape[0] != n:
             raise FeatureError(f"{n} positions but {gl.shape[0]} goals")
-    if isinstance(distances, DistanceStore):
         w = distances.width
         return distances.neighbour_costs(gl[:, 0] * w + gl[:, 1], pos[:, 0] * w + pos[:, 1])
-    if isinstance(distances, DistanceCache):
-        obs = distances.obstacles
-        rr, cc, inside = _neighbour_cells(obs.shape, pos)
-        w = obs.shape[1]
-        out = distances.distance_at(gl[:, 0] * w + gl[:, 1], distances.padded_cells(rr * w + cc)).astype(np.int64)
-    else:
-        d = np.asarray(distances)
-        if d.ndim != 3 or d.shape[0] != n:
-            raise FeatureError(f"distances must be (N, H, W) with N = {n} agents, got shape {d.shape}")
-        rr, cc, inside = _neighbour_cells(d.shape[1:], pos)
-        out = d[np.arange(n)[:, None], rr, cc].astype(np.int64)
+    d = np.asarray(distances)
+    if d.ndim != 3 or d.shape[0] != n:
+        raise FeatureError(f"distances must be (N, H, W) with N = {n} agents, got shape {d.shape}")
+    rr, cc, inside = _neighbour_cells(d.shape[1:], pos)
+    out = d[np.arange(n)[:, None], rr, cc].astype(np.int64)
     out[~inside] = UNREACHABLE
     return out
 
@@ -216,13 +209,12 @@ def _costs_for(obs, pos, gl, distances, costs) -> np.ndarray:
             raise FeatureError(f"costs must be (N, 5) = ({pos.shape[0]}, 5), got shape {c.shape}")
         c = c.astype(np.int64)
     elif distances is not None:
-        stores = (DistanceStore, DistanceCache)
-        shape = distances.obstacles.shape if isinstance(distances, stores) else np.shape(distances)[1:]
+        shape = distances.obstacles.shape if isinstance(distances, DistanceStore) else np.shape(distances)[1:]
         if len(shape) == 2 and tuple(shape) != obs.shape:
             raise FeatureError(f"distances are for a {shape[0]}x{shape[1]} map but the map is {obs.shape[0]}x{obs.shape[1]}")
         c = neighbour_costs(distances, pos, gl)
     else:
-        raise FeatureError("give either distances (fields, a DistanceStore or a DistanceCache) or precomputed costs (N, 5)")
+        raise FeatureError("give either distances (fields or a DistanceStore) or precomputed costs (N, 5)")
     _block_obstacle_moves(c, obs[None], np.zeros(pos.shape[0], np.int64), pos)
     return c
 
@@ -294,7 +286,7 @@ class FeatureSet:
         obstacles: np.ndarray,
         positions: np.ndarray,
         goals: np.ndarray,
-        distances: np.ndarray | DistanceStore | DistanceCache | None = None,
+        distances: np.ndarray | DistanceStore | None = None,
         *,
         costs: np.ndarray | None = None,
         active: np.ndarray | None = None,
@@ -482,7 +474,7 @@ def build_features(
     obstacles: np.ndarray,
     positions: np.ndarray,
     goals: np.ndarray,
-    distances: np.ndarray | DistanceStore | DistanceCache | None = None,
+    distances: np.ndarray | DistanceStore | None = None,
     feature_set: str | FeatureSet | None = None,
     *,
     costs: np.ndarray | None = None,
@@ -491,7 +483,7 @@ def build_features(
 ) -> np.ndarray:
     """Features ``(C, H, W)`` float32 of one state with the named feature set (default `DEFAULT_FEATURE_SET`).
 
-    ``distances``: ``(N, H, W)`` fields, a `DistanceStore` or a `DistanceCache`; or pass ``costs`` ``(N, 5)`` from `neighbour_costs`.
+    ``distances``: ``(N, H, W)`` fields, or a `DistanceStore`; or pass ``costs`` ``(N, 5)`` from `neighbour_costs`.
     """
     return get_feature_set(feature_set).build(obstacles, positions, goals, distances, costs=costs, active=active, out=out)
 

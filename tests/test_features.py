@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from railgun_env.distance import UNREACHABLE, DistanceCache, DistanceStore, distance_fields
+from railgun_env.distance import UNREACHABLE, DistanceStore, distance_fields
 from railgun_env.grid import MOVES
 from railgun_policy.features import (
     DEFAULT_FEATURE_SET,
@@ -43,7 +43,6 @@ def hand_sources():
     fields = distance_fields(OBS, GOALS)
     return {
         "fields": dict(distances=fields),
-        "cache": dict(distances=DistanceCache(OBS)),
         "store": dict(distances=DistanceStore(OBS)),
         # costs at (own, up, down, left, right), worked out by hand on the map above
         "costs": dict(costs=np.array([[4, UNREACHABLE, 3, UNREACHABLE, 3], [4, 3, 5, 3, UNREACHABLE]])),
@@ -54,7 +53,7 @@ def zeros() -> np.ndarray:
     return np.zeros((3, 4), dtype=np.float32)
 
 
-@pytest.mark.parametrize("source", ["fields", "cache", "store", "costs"])
+@pytest.mark.parametrize("source", ["fields", "store", "costs"])
 def test_paper_channels_by_hand(source):
     f = build_features(OBS, POS, GOALS, feature_set="paper", **hand_sources()[source])
     assert f.shape == (6, 3, 4) and f.dtype == np.float32
@@ -75,7 +74,7 @@ def test_paper_channels_by_hand(source):
     np.testing.assert_allclose(f, expected, rtol=0, atol=1e-7)
 
 
-@pytest.mark.parametrize("source", ["fields", "cache", "store", "costs"])
+@pytest.mark.parametrize("source", ["fields", "store", "costs"])
 def test_railgun_v1_channels_by_hand(source):
     f = build_features(OBS, POS, GOALS, **hand_sources()[source])
     fs = get_feature_set("railgun_v1")

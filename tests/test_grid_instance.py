@@ -9,7 +9,6 @@ import pytest
 
 from railgun_env import (
     UNREACHABLE,
-    DistanceCache,
     Grid,
     Instance,
     InstanceError,
@@ -94,30 +93,6 @@ def test_distance_field_unreachable_region():
     g = parse_pogema_map("..#..")
     d = distance_field(g.obstacles, (0, 0))
     assert d[0, 1] == 1 and d[0, 3] == UNREACHABLE and d[0, 4] == UNREACHABLE
-
-
-def test_padded_distance_cache_recycles_fields_and_matches_bfs():
-    obstacles = parse_pogema_map("....\n.##.\n....").obstacles
-    cache = DistanceCache(obstacles, pad=2, capacity=3)
-    for goal in [(0, 0), (2, 3), (1, 0), (0, 3), (0, 0)]:  # more goals than the capacity: fields get recycled
-        goal_cell = np.array([goal[0] * 4 + goal[1]])
-        want = distance_field(obstacles, goal)
-        for r in range(3):
-            for c in range(4):
-                assert cache.distance_at(goal_cell, cache.padded_cells(np.array([r * 4 + c])))[0] == want[r, c]
-        assert np.array_equal(cache[goal], want)
-    # padding cells read as unreachable
-    assert cache.pool[cache.slots(np.array([0]))[0], 0] == UNREACHABLE
-
-
-def test_distance_cache_reuses_fields():
-    g = parse_pogema_map("....\n....")
-    cache = DistanceCache(g.obstacles)
-    f = cache.fields(np.array([[0, 0], [1, 3], [0, 0]]))
-    assert f.shape == (3, 2, 4) and len(cache) == 2
-    assert f[1][0, 0] == 4 and f[0][1, 3] == 4
-    assert np.array_equal(cache[(0, 0)], f[0]) and len(cache) == 2  # no recomputation
-    assert cache.distances(np.array([[0, 0]]), np.array([[1, 2]])).tolist() == [3]
 
 
 def _inst(grid: str, starts, goals, **kw) -> Instance:

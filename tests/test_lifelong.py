@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from railgun_env import Instance, Simulator, parse_pogema_map
-from railgun_env.distance import DistanceCache
+from railgun_env.distance import DistanceStore
 from railgun_policy.evaluation import results, runner
 from railgun_policy.evaluation.algorithms import AlgoConfig
 from railgun_policy.planners.lifelong import LifelongLaCAM, distinct_goals
@@ -86,7 +86,7 @@ def test_distinct_goals_hand_worked():
     """1x5 corridor, agents at both ends sharing goal 2 and a third agent heading for 1: agent 0 keeps 2 (tie on
     distance: lowest index), agent 1 takes the nearest cell no goal claims (1 is claimed: 3)."""
     grid = parse_pogema_map(".....")
-    d = DistanceCache(grid.obstacles)
+    d = DistanceStore(grid.obstacles)
     out = distinct_goals(np.array([0, 4, 2]), np.array([2, 2, 1]), d, 5)
     assert out.tolist() == [2, 3, 1]
     # the agent nearer to the shared goal keeps it

@@ -15,13 +15,13 @@ from __future__ import annotations
 import numpy as np
 
 from railgun_env import Instance
-from railgun_env.distance import UNREACHABLE, DistanceCache
+from railgun_env.distance import UNREACHABLE, DistanceStore
 
 from .lacam import LaCAM
 from .pibt import PIBTPolicy, actions_from_moves
 
 
-def distinct_goals(cells: np.ndarray, goal_cells: np.ndarray, distances: DistanceCache, width: int) -> np.ndarray:
+def distinct_goals(cells: np.ndarray, goal_cells: np.ndarray, distances: DistanceStore, width: int) -> np.ndarray:
     """Flat goal cells ``(N,)`` that are pairwise distinct: where several agents at flat ``cells`` share a goal,
     the one nearest to it (ties: lowest index) keeps it and each other one, in index order, gets the cell
     nearest to that goal (ties: lowest flat index) that no agent's goal claims yet."""
