@@ -387,15 +387,10 @@ class Episode:
             switching = (stall > 0) & (stall % shield.rule_switch == 0)
             if switching.any():
                 self.priorities = self.priorities + np.where(switching, rng.random(len(stall)) * shield.rule_switch, 0.0)
-        # agents already removed (on_target="finish") are off the map: PIBT plans the others, the removed ones wait
-        live = slice(None) if s.active is None else np.flatnonzero(np.asarray(s.active, dtype=bool))
-        actions = np.zeros(len(positions), dtype=np.int64)
-        if not swap_mask[live].any() and not aside_mask[live].any():
-            _, actions[live] = pibt_step(s.obstacles, positions[live], prefs[live], self.priorities[live], nbr=nbr)
-        else:  # the swap rule and stepping aside compare cost-to-go of adjacent cells (the store's codes)
-            _, actions[live] = pibt_step(s.obstacles, positions[live], prefs[live], self.priorities[live],
-                                         goals=goals[live], distances=s.distances, swap=swap_mask[live], nbr=nbr,
-                                         aside=aside_mask[live])
+        # the swap rule and stepping aside compare cost-to-go of adjacent cells (the store's codes); agents already
+        # removed (on_target="finish") are off the map: PIBT plans the others, the removed ones wait
+        _, actions = pibt_step(s.obstacles, positions, prefs, self.priorities, goals=goals, distances=s.distances,
+                               swap=swap_mask, nbr=nbr, aside=aside_mask, active=s.active)
         return actions
 
     def _swap_allowed(self, t: int, positions: np.ndarray, goals: np.ndarray, pause: int) -> np.ndarray:

@@ -197,6 +197,57 @@ def test_no_swap_through_each_other():
     assert nxt.tolist() == [[0, 0], [0, 1]]
 
 
+def test_removed_agents_are_off_the_map():
+    """Hand-worked on a 1x3 corridor: agent 1 (removed, standing at (0,2)) is no obstacle and is never pushed;
+    agent 0 at (0,1) heading right moves into its cell, and agent 1 waits. Without the mask agent 0 would be
+    blocked (agent 1 in a dead end)."""
+    obs = parse_pogema_map("...").obstacles
+    prefs = np.array([[R, W, L, U, D], [W, L, R, U, D]])
+    nxt, act = pibt_step(obs, [[0, 1], [0, 2]], prefs, [1.0, 0.0], active=np.array([True, False]))
+    assert nxt.tolist() == [[0, 2], [0, 2]] and act.tolist() == [R, W]
+    nxt, act = pibt_step(obs, [[0, 1], [0, 2]], prefs, [1.0, 0.0])
+    assert act.tolist() == [W, W]
+    # removed agents may share a cell (with each other or with an agent on the map)
+    nxt, act = pibt_step(obs, [[0, 1], [0, 1], [0, 1]], prefs[[0, 1, 1]], [1.0, 0.0, 2.0],
+                         active=np.array([True, False, False]))
+    assert act.tolist() == [R, W, W]
+    with pytest.raises(ValueError, match="share a cell"):
+        pibt_step(obs, [[0, 1], [0, 1]], prefs, [1.0, 0.0], active=np.array([True, True]))
+    with pytest.raises(ValueError, match="off the map"):
+        pibt_step(obs, [[0, 1], [0, 2]], prefs, [1.0, 0.0], fixed=[[-1, -1], [0, 2]], active=np.array([True, False]))
+    with pytest.raises(ValueError, match="active"):
+        pibt_step(obs, [[0, 1], [0, 2]], prefs, [1.0, 0.0], active=np.array([True]))
+
+
+def test_active_mask_plans_as_the_agents_on_the_map_alone():
+    """A step with removed agents equals the step planned for the agents on the map alone (their rows sliced
+    out), with the swap rule and stepping aside, through the distance store and through dense fields."""
+    from railgun_env.distance import DistanceStore
+
+    rng = np.random.default_rng(5)
+    for case in range(150):
+        obs, pos = random_case(rng, max_side=9, density=0.2)
+        n = len(pos)
+        free = np.argwhere(~obs)
+        goals = free[rng.integers(0, len(free), n)]
+        prefs = np.array([rng.permutation(5) for _ in range(n)])
+        pri = rng.random(n)
+        active = rng.random(n) < 0.6
+        live = np.flatnonzero(active)
+        swap, aside = rng.random(n) < 0.5, rng.random(n) < 0.5
+        dist = np.stack([distance_field(obs, g) for g in goals])
+        for kw, kw_live in [({}, {}),
+                            (dict(goals=goals, distances=DistanceStore(obs), swap=swap, aside=aside),
+                             dict(goals=goals[live], distances=DistanceStore(obs), swap=swap[live], aside=aside[live])),
+                            (dict(goals=goals, dist=dist, swap=True, aside=True),
+                             dict(goals=goals[live], dist=dist[live], swap=True, aside=True))]:
+            nxt, act = pibt_step(obs, pos, prefs, pri, active=active, **kw)
+            nxt_live, act_live = pibt_step(obs, pos[live], prefs[live], pri[live], **kw_live)
+            assert nxt[live].tolist() == nxt_live.tolist(), case
+            assert (act[~active] == W).all() and act[live].tolist() == act_live.tolist()
+            independent_check(obs, pos[live], nxt[live])
+
+
 def test_preferences_from_scores():
     s = np.array([[0.1, 0.5, 0.2, 0.0, 0.2], [3.0, -1.0, 2.0, 2.0, 0.0]])
     assert preferences_from_scores(s).tolist() == [[1, 2, 4, 0, 3], [0, 2, 3, 4, 1]]
@@ -323,10 +374,14 @@ def test_pibt_baseline_in_finish_mode_plans_only_agents_on_the_map(seed):
     sim = Simulator(inst, collision_system="strict", on_target="finish", max_episode_steps=64)
     policy = PIBTPolicy(seed)
     removed_seen = False
+    kept = None
     while not sim.done:
         active = sim.active.copy()
         actions = policy.act(sim)
         assert np.all(actions[~active] == 0)
+        if kept is not None:  # removed agents keep the priorities they had when they left the map
+            assert np.array_equal(policy.priorities[~active], kept[~active])
+        kept = policy.priorities.copy()
         removed_seen |= not active.all()
         sim.step(actions)  # strict: raises on any vertex or swap conflict among agents on the map
     assert removed_seen and sim.metrics()["CSR"] == 1.0

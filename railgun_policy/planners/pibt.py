@@ -354,19 +354,24 @@ def pibt_core(g, a, d, order, nxt, s, stop_on_failure):
 
 
 @nb.njit(cache=True, nogil=True)
-def _pibt_step_kernel(g, a, d, order, fixed, nxt):
+def _pibt_step_kernel(g, a, d, order, fixed, active, nxt):
     """Stand-alone step: fresh scratch arrays, fixed agents placed (False if two of them conflict), then
-    `pibt_core`. Returns ok."""
+    `pibt_core`. Returns ok. ``active`` ``(N,)`` bool: the agents on the map; the others (removed under
+    ``on_target="finish"``) occupy no cell, are never pushed and wait (``nxt[i] = cur[i]``), so the step is
+    the one planned for the active agents alone, in the same order."""
     n = a.cur.shape[0]
     v = g.nbr.shape[0]
     s = Scratch(np.full(v, -1, dtype=np.int32), np.full(v, -1, dtype=np.int32), np.empty((n, 5), dtype=np.int32),
                 np.full(n, -1, dtype=np.int32), np.empty(n, dtype=np.int32), np.empty(n, dtype=np.int32))
     cur = a.cur
     for i in range(n):
-        s.occ_now[cur[i]] = i
-        nxt[i] = -1
+        if active[i]:
+            s.occ_now[cur[i]] = i
+            nxt[i] = -1
+        else:
+            nxt[i] = cur[i]  # planned already: pibt_core skips it; occ_next stays free for the others
     for i in range(n):
-        if fixed[i] >= 0:
+        if fixed[i] >= 0 and active[i]:
             j = s.occ_now[fixed[i]]
             if s.occ_next[fixed[i]] >= 0 or (j >= 0 and j != i and fixed[j] == cur[i]):
                 return False  # two fixed agents in one cell, or swapping
@@ -477,12 +482,13 @@ def pibt_step(
     nbr: np.ndarray | None = None,
     aside: bool | np.ndarray = False,
     distances: DistanceStore | None = None,
+    active: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """One collision-free PIBT step (the policy shield's entry point).
 
     Args:
         obstacles: ``(H, W)`` bool.
-        positions: ``(N, 2)`` distinct free (row, col) cells.
+        positions: ``(N, 2)`` free (row, col) cells, distinct among the active agents.
         preferences: ``(N, 5)`` action orders (see `preferences_from_scores`).
         priorities: ``(N,)`` float; higher plans first.
         fixed: optional ``(N, 2)`` next cells to impose (rows of -1 = free); must be neighbours or stays.
@@ -495,21 +501,27 @@ def pibt_step(
         nbr: a precomputed `neighbor_table` of ``obstacles`` (saves time when called every step).
         aside: a pushed agent tries the cells that bring it closer to its goal first, then the cells off its
             pusher's way, so it steps aside instead of being pushed along (`_step_aside`); bool or ``(N,)``.
-    Returns ``(next_positions (N, 2) int64, actions (N,) int64)``; no vertex or swap conflicts, every move
-    to a free neighbour or a wait. Raises ValueError if the fixed cells conflict among themselves.
+        active: optional ``(N,)`` bool, the agents on the map (default all; ``Simulator.active``): the others
+            (removed under ``on_target="finish"``) occupy no cell, are never pushed and wait; their
+            priorities, preferences and goals do not change the step, and they take no fixed cell.
+    Returns ``(next_positions (N, 2) int64, actions (N,) int64)``; no vertex or swap conflicts among the active
+    agents, every move to a free neighbour or a wait. Raises ValueError if the fixed cells conflict among
+    themselves.
     """
     obstacles = np.asarray(obstacles, dtype=bool)
     h, w = obstacles.shape
     pos = np.asarray(positions, dtype=np.int64).reshape(-1, 2)
     n = len(pos)
     cur = (pos[:, 0] * w + pos[:, 1]).astype(np.int32)
+    on_map = _agent_mask(True if active is None else active, n, "active")
+    live = np.flatnonzero(on_map)
     if nbr is None:
         nbr = neighbor_table(obstacles)
-    if n and (nbr[cur, 0] < 0).any():
-        bad = int(np.flatnonzero(nbr[cur, 0] < 0)[0])
+    if (nbr[cur[live], 0] < 0).any():
+        bad = int(live[np.flatnonzero(nbr[cur[live], 0] < 0)[0]])
         raise ValueError(f"agent {bad} stands on an obstacle at {pos[bad].tolist()}")
-    if len(np.unique(cur)) != n:
-        raise ValueError("two agents share a cell")
+    if len(np.unique(cur[live])) != len(live):
+        raise ValueError("two agents on the map share a cell")
     prefs = _check_prefs(preferences, n)
     pri = np.asarray(priorities, dtype=np.float64)
     if pri.shape != (n,):
@@ -519,6 +531,8 @@ def pibt_step(
     if fixed is not None:
         f = np.asarray(fixed, dtype=np.int64).reshape(n, 2)
         sel = f[:, 0] >= 0
+        if (sel & ~on_map).any():
+            raise ValueError(f"agent {int(np.flatnonzero(sel & ~on_map)[0])} is off the map (not active) but has a fixed cell")
         fix[sel] = (f[sel, 0] * w + f[sel, 1]).astype(np.int32)
         ok = (nbr[cur[sel]] == fix[sel][:, None]).any(axis=1)
         if not ok.all():
@@ -526,26 +540,28 @@ def pibt_step(
             raise ValueError(f"fixed next cell of agent {bad} is not a free neighbour of its cell")
     swap_mask, aside_mask = _agent_mask(swap, n, "swap"), _agent_mask(aside, n, "aside")
     cost = CostToGo(np.zeros((1, 1), dtype=np.uint8), np.zeros(n, dtype=np.int64), np.full(n, -1, dtype=np.int32))
-    if swap_mask.any() or aside_mask.any():
+    if (swap_mask & on_map).any() or (aside_mask & on_map).any():
         if dist is None and distances is None:
             raise ValueError("the swap rule and stepping aside need dist (or distances)")
-        if goals is None and (swap_mask.any() or distances is not None):
+        if goals is None and ((swap_mask & on_map).any() or distances is not None):
             raise ValueError("the swap rule and distances need the goals")
         goal_cell = np.full(n, -1, dtype=np.int32)
         if goals is not None:
             g = np.asarray(goals, dtype=np.int64).reshape(n, 2)
             goal_cell = (g[:, 0] * w + g[:, 1]).astype(np.int32)
         if distances is not None:
-            rows = distances.slots(goal_cell)  # may grow the pool: read ``codes`` afterwards
+            rows = np.zeros(n, dtype=np.int64)  # removed agents' rows are never read
+            rows[live] = distances.slots(goal_cell[live])  # may grow the pool: read ``codes`` afterwards
             cost = CostToGo(distances.codes, rows, goal_cell)
         else:
             cost = CostToGo(pack_codes(np.asarray(dist, dtype=np.int32).reshape(n, h * w)), np.arange(n, dtype=np.int64),
                             goal_cell)
     nxt = np.empty(n, dtype=np.int32)
-    ok = _pibt_step_kernel(Graph(nbr, degrees(nbr)), Agents(cur, prefs, swap_mask, aside_mask), cost, order, fix, nxt)
+    ok = _pibt_step_kernel(Graph(nbr, degrees(nbr)), Agents(cur, prefs, swap_mask, aside_mask), cost, order, fix,
+                           on_map, nxt)
     if not ok and fixed is not None:
         # with fixed agents a failure may leave a conflict: report it instead of returning it
-        if (nxt < 0).any() or len(np.unique(nxt)) < n:
+        if (nxt < 0).any() or len(np.unique(nxt[live])) < len(live):
             raise ValueError("the fixed next cells cannot be completed to a collision-free configuration")
     nxt64 = nxt.astype(np.int64)
     new_pos = np.stack([nxt64 // w, nxt64 % w], axis=1)
@@ -593,29 +609,17 @@ class PIBTPolicy:
         self.priorities: np.ndarray | None = None
 
     def act(self, state) -> np.ndarray:
-        """Joint action ``(N,)`` int64."""
+        """Joint action ``(N,)`` int64; agents off the map (``state``'s ``active``, ``on_target="finish"``) wait."""
         st = as_agent_state(state)
-        if st.active is None or bool(np.all(st.active)):
-            return self.act_cells(st.obstacles, st.cells, st.goal_cells, st.distances, new_episode=st.t == 0)
-        # agents already removed (on_target="finish") are off the map: PIBT plans the others, removed ones wait
-        live = np.flatnonzero(np.asarray(st.active, dtype=bool))
-        n = len(st.cells)
-        if st.t == 0 or self.priorities is None or len(self.priorities) != n:
-            self.act_cells(st.obstacles, st.cells, st.goal_cells, st.distances, new_episode=True)  # all priorities
-        everyone, last = self.priorities, self._last_goals
-        self.priorities, self._last_goals = everyone[live], last[live]
-        actions = np.zeros(n, dtype=np.int64)
-        try:
-            actions[live] = self.act_cells(st.obstacles, st.cells[live], st.goal_cells[live], st.distances)
-            everyone[live] = self.priorities
-            last[live] = self._last_goals
-        finally:
-            self.priorities, self._last_goals = everyone, last
-        return actions
+        return self.act_cells(st.obstacles, st.cells, st.goal_cells, st.distances, new_episode=st.t == 0,
+                              active=st.active)
 
     def act_cells(self, obstacles: np.ndarray, cells: np.ndarray, goal_cells: np.ndarray,
-                  distances: DistanceStore | None = None, new_episode: bool = False) -> np.ndarray:
-        """Actions ``(N,)`` for agents at flat ``cells`` ``(N,)`` heading to flat ``goal_cells`` ``(N,)``."""
+                  distances: DistanceStore | None = None, new_episode: bool = False,
+                  active: np.ndarray | None = None) -> np.ndarray:
+        """Actions ``(N,)`` for agents at flat ``cells`` ``(N,)`` heading to flat ``goal_cells`` ``(N,)``; ``active``
+        ``(N,)`` bool: the agents on the map (default all); the others wait off the map (`pibt_step`) and keep
+        the priorities they had when they left it."""
         if self._obstacles is None or not (self._obstacles is obstacles or np.array_equal(self._obstacles, obstacles)):
             self._obstacles = obstacles
             nbr = neighbor_table(obstacles)
@@ -625,19 +629,29 @@ class PIBTPolicy:
         n = len(cells)
         goal_cell = np.asarray(goal_cells, dtype=np.int32)
         cur = np.asarray(cells, dtype=np.int32)
-        costs = store.neighbour_costs(goal_cell, cur)
+        on_map = _agent_mask(True if active is None else active, n, "active")
+        live = slice(None) if on_map.all() else np.flatnonzero(on_map)
         if new_episode or self.priorities is None or len(self.priorities) != n:
+            costs = store.neighbour_costs(goal_cell, cur)
             self.priorities = initial_priorities(costs[:, 0], self.rng)
+            self._last_goals = goal_cell.copy()
+            costs = costs[live]
         else:
+            costs = store.neighbour_costs(goal_cell[live], cur[live])
             # an agent reached its goal if it stands on it, or (lifelong) if it was handed a new one
-            self.priorities = update_priorities(self.priorities, (cur == goal_cell) | (goal_cell != self._last_goals))
-        self._last_goals = goal_cell.copy()
-        prefs = np.empty((n, 5), dtype=np.int64)
-        distance_preferences_kernel(cur, self._graph.nbr, costs, self.rng.random((n, 5)), prefs)
+            reached = (cur == goal_cell) | (goal_cell != self._last_goals)
+            self.priorities = np.where(on_map, update_priorities(self.priorities, reached), self.priorities)
+            self._last_goals = np.where(on_map, goal_cell, self._last_goals)
+        k = len(costs)
+        prefs = np.tile(np.arange(5, dtype=np.int64), (n, 1))  # removed agents' rows are never read
+        live_prefs = np.empty((k, 5), dtype=np.int64)
+        distance_preferences_kernel(cur[live], self._graph.nbr, costs, self.rng.random((k, 5)), live_prefs)
+        prefs[live] = live_prefs
+        rows = np.zeros(n, dtype=np.int64)
+        rows[live] = store.slots(goal_cell[live])  # may grow the pool: read ``codes`` afterwards
         nxt = np.empty(n, dtype=np.int32)
         agents = Agents(cur, prefs, np.full(n, self.swap), np.full(n, self.aside))
-        rows = store.slots(goal_cell)  # may grow the pool: read ``codes`` afterwards
         _pibt_step_kernel(self._graph, agents, CostToGo(store.codes, rows, goal_cell), priority_order(self.priorities),
-                          np.full(n, -1, dtype=np.int32), nxt)
+                          np.full(n, -1, dtype=np.int32), on_map, nxt)
         cur64, nxt64 = cur.astype(np.int64), nxt.astype(np.int64)
         return actions_from_moves(np.stack([cur64 // w, cur64 % w], axis=1), np.stack([nxt64 // w, nxt64 % w], axis=1))
