@@ -89,14 +89,15 @@ def _window_costs(codes, row, v, goal, d0, r, w, h, win, rel, seen, stack):
             top -= 1
             k = stack[top]
             down = (win[k] + 2) % 3  # the code of a neighbour one step closer to the goal
-            for kk in (k - p, k + p, k - 1, k + 1):  # the frame stops the fill at the window's edge
+            # without branches: a neighbour already filled gets the same value again (any path gives it), a
+            # blocked one (the frame included) a value never read; only new reachable cells are pushed
+            for kk in (k - p, k + p, k - 1, k + 1):
                 cn = win[kk]
-                if cn == 3 or seen[kk]:
-                    continue
-                rel[kk] = rel[k] - 1 if cn == down else rel[k] + 1
-                seen[kk] = 1
+                new = np.uint8(cn != 3) & (np.uint8(1) - seen[kk])
+                rel[kk] = rel[k] + 1 - 2 * np.int64(cn == down)
+                seen[kk] |= new
                 stack[top] = kk
-                top += 1
+                top += np.int64(new)
 
 
 @nb.njit(cache=True, nogil=True, fastmath=True)
