@@ -120,7 +120,7 @@ class LifelongLaCAMConfig:
     ends by nodes or turns makes the episode independent of the machine's speed (deterministic for a
     seed); the time limit is a safety net. No plan within the budget: that step is PIBT's."""
 
-    replan_every: int = setting(4,
+    replan_every: int = setting(12,
         "lacam-lifelong: steps of each LaCAM plan executed before the next re-plan (k)")
     replan_node_limit: int = setting(20000,
         "lacam-lifelong: high-level LaCAM nodes per re-plan; no plan within it: PIBT's step")
@@ -131,7 +131,7 @@ class LifelongLaCAMConfig:
     carry_priorities: bool = setting(True,
         "lacam-lifelong: each re-plan's PIBT priorities start from the steps since each agent's last goal "
         "(step-wise PIBT's precedence kept across re-plans)")
-    release_arrivals: bool = setting(False,
+    release_arrivals: bool = setting(True,
         "lacam-lifelong: an agent that reaches its goal inside a window leaves the plan and heads for its next "
         "goal with PIBT around the planned moves until the next re-plan")
 

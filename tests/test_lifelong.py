@@ -17,6 +17,10 @@ from railgun_policy.planners.lifelong import LifelongLaCAM, distinct_goals
 from railgun_policy.settings import LifelongLaCAMConfig, SettingsError
 
 
+# hand-worked cases need every re-plan to find its plan: a time limit the first plan's compilation cannot reach
+NO_TIME_LIMIT = 600.0
+
+
 def _run(instance: Instance, config: LifelongLaCAMConfig, steps: int, seed: int = 0, collision_system: str = "strict"):
     sim = Simulator(instance, collision_system=collision_system, on_target="restart", max_episode_steps=steps)
     policy = LifelongLaCAM(**dataclasses.asdict(config), seed=seed)
@@ -32,7 +36,7 @@ def test_one_agent_shuttling_on_a_corridor(k):
     grid = parse_pogema_map(".....")
     seq = [[0, 4] if j % 2 == 0 else [0, 0] for j in range(8)]
     inst = Instance(grid, [[0, 0]], [[0, 4]], goal_sequences=[seq])
-    sim, policy = _run(inst, LifelongLaCAMConfig(replan_every=k), steps=20)
+    sim, policy = _run(inst, LifelongLaCAMConfig(replan_every=k, replan_time_limit=NO_TIME_LIMIT), steps=20)
     assert sim.arrivals == 5 and sim.metrics()["avg_throughput"] == 0.25
     assert policy.stats["pibt_steps"] == 0 and policy.stats["planned"] == policy.stats["replans"]
 
@@ -43,7 +47,7 @@ def test_two_agents_passing_in_a_corridor_with_a_bay():
     grid = parse_pogema_map(".....\n##.##")
     seqs = [[[0, 4] if j % 2 == 0 else [0, 0] for j in range(16)], [[0, 0] if j % 2 == 0 else [0, 4] for j in range(16)]]
     inst = Instance(grid, [[0, 0], [0, 4]], [[0, 4], [0, 0]], goal_sequences=seqs)
-    sim, policy = _run(inst, LifelongLaCAMConfig(replan_every=2), steps=16)
+    sim, policy = _run(inst, LifelongLaCAMConfig(replan_every=2, replan_time_limit=NO_TIME_LIMIT), steps=16)
     assert sim.arrivals >= 4 and policy.stats["pibt_steps"] == 0
 
 
@@ -93,7 +97,8 @@ def test_released_arrivals_move_on_inside_the_window(release, arrivals):
     seqs = [[[0, 1] if j % 2 == 0 else [0, 0] for j in range(12)],
             [[0, 4] if j % 2 == 0 else [0, 8] for j in range(12)]]
     inst = Instance(grid, [[0, 0], [0, 8]], [[0, 1], [0, 4]], goal_sequences=seqs)
-    sim, policy = _run(inst, LifelongLaCAMConfig(replan_every=8, release_arrivals=release), steps=8)
+    sim, policy = _run(inst, LifelongLaCAMConfig(replan_every=8, release_arrivals=release,
+                                                     replan_time_limit=NO_TIME_LIMIT), steps=8)
     assert sim.arrivals == arrivals and policy.stats["pibt_steps"] == 0
     # released during steps 1-3 and 5-7 (re-plans at 0 and 4)
     assert policy.stats["released_steps"] == (6 if release else 0) and policy.stats["replans"] == 2
@@ -107,7 +112,7 @@ def test_steps_since_goal_counted_as_pibt_priorities():
     seq = [[0, 4] if j % 2 == 0 else [0, 0] for j in range(8)]
     inst = Instance(grid, [[0, 0]], [[0, 4]], goal_sequences=[seq])
     sim = Simulator(inst, collision_system="strict", on_target="restart", max_episode_steps=12)
-    policy, seen = LifelongLaCAM(replan_every=1, carry_priorities=True), []
+    policy, seen = LifelongLaCAM(replan_every=1, carry_priorities=True, replan_time_limit=NO_TIME_LIMIT), []
     while not sim.done:
         sim.step(policy.act(sim))
         seen.append(int(policy._since_goal[0]))

@@ -68,8 +68,8 @@ class LifelongLaCAM:
 
     name = "lacam-lifelong"
 
-    def __init__(self, replan_every: int = 4, replan_node_limit: int = 20000, replan_refine_turns: int = 4,
-                 replan_time_limit: float = 2.0, carry_priorities: bool = True, release_arrivals: bool = False,
+    def __init__(self, replan_every: int = 12, replan_node_limit: int = 20000, replan_refine_turns: int = 4,
+                 replan_time_limit: float = 2.0, carry_priorities: bool = True, release_arrivals: bool = True,
                  seed: int = 0) -> None:
         for name, value in (("replan_every", replan_every), ("replan_node_limit", replan_node_limit)):
             if int(value) != value or value < 1:
