@@ -3,7 +3,8 @@
 Prints the wall time of `distance_fields` (dense int32 fields, one numba call for all goals) and of the compact
 `DistanceStore` (cold: one BFS per goal into 2-bit codes; then the per-step queries: exact distances of the agents
 from a walk down the codes (first time) or from the remembered ones (agents moved one cell), and the (N, 5)
-neighbour costs), with the bytes of the results and of the store, and the peak traced allocation of each call.
+neighbour costs), serially and on numba's threads, with the bytes of the results and of the store, and the peak traced
+allocation of each call.
 
     .venv/bin/python benchmarks/distance_speed.py [--agents 1000] [--size 256] [--density 0.3] [--repeat 3]
 """
@@ -16,6 +17,7 @@ import time
 import tracemalloc
 from pathlib import Path
 
+import numba
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
@@ -65,14 +67,17 @@ def main() -> None:
     cells = inst.starts[:, 0] * w + inst.starts[:, 1]
     dense_here = fields.reshape(args.agents, -1)[np.arange(args.agents), cells]
 
-    def cold():
-        store = DistanceStore(obstacles)
+    def cold(threads: int | None):
+        store = DistanceStore(obstacles, threads=threads)
         store.slots(goal_cells)
         return store
 
-    t, store, peak = timed(cold, args.repeat)
-    print(f"DistanceStore BFS cold:     {t * 1e3:9.1f} ms  store {store.nbytes:,} bytes ({len(store)} fields)  "
-          f"peak {peak:,} bytes")
+    for threads, label in ((1, "serial"), (None, f"{numba.get_num_threads()} threads")):
+        c0 = time.process_time()
+        t, store, peak = timed(lambda: cold(threads), args.repeat)
+        cpu = (time.process_time() - c0) / (args.repeat + 1)
+        print(f"DistanceStore BFS cold:     {t * 1e3:9.1f} ms  {label}, {cpu * 1e3:.0f} CPU-ms per batch; store "
+              f"{store.nbytes:,} bytes ({len(store)} fields)  peak {peak:,} bytes")
     start = time.perf_counter()
     d = store.cell_distances(goal_cells, cells)
     t_walk = time.perf_counter() - start

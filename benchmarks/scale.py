@@ -10,11 +10,14 @@ Cases (`CASES`; each runs in its own process, so each peak RSS is its own):
 
 Per case: the setup (instance, simulator, policy) and then ``--steps`` steps of ``RailgunPolicy.act`` (the shipped
 weights, shielded, the shield's defaults) and ``Simulator.step``, each step split into U-Net, features, shield (the
-per-agent gather, preferences and PIBT) and simulator seconds; the first step (all BFS fields of the goals) is shown
-on its own. Then PIBT (`PIBTPolicy`) on the same instance. Lifelong (``on_target="restart"``): throughput = goals
+per-agent gather, preferences and PIBT) and simulator seconds; the first step (all BFS fields of the goals, inside
+"features": their count and seconds are reported) is shown on its own. Then PIBT (`PIBTPolicy`) on the same
+instance. Process CPU seconds (all threads) stand beside the wall seconds, and the load average (1 minute) at the
+start and the end of each case is printed: other processes may share the cores. Lifelong (``on_target="restart"``): throughput = goals
 reached per step. ``--map warehouse``: a warehouse-like map (`warehouse_grid` scaled up), goals next to shelves;
 ``--goal-pool K`` draws the lifelong goals from K of those cells (the distance store holds one field per distinct
-goal, 2 bits per cell: K fields of H*W/4 bytes each must fit ``--budget-gib``).
+goal, 2 bits per cell: K fields of H*W/4 bytes each must fit ``--budget-gib``). ``--bfs-threads 1`` computes the
+fields serially (default: numba's thread count).
 
 Usage: ``nice -n 10 python benchmarks/scale.py --quick`` (1k-256, 3 steps) or
 ``python benchmarks/scale.py --cases 1k-256,10k-512 --steps 5 [--lifelong] [--map warehouse] [--no-pibt]``.
@@ -24,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -97,8 +101,10 @@ def run_case(args: argparse.Namespace) -> dict:
     kind = args.map or spec.get("map", "random")
     budget = args.budget_gib if args.budget_gib is not None else spec.get("budget_gib", 2.0)
     distance_module.distance_store.budget_bytes = int(budget * 2**30)
+    distance_module.distance_store.threads = args.bfs_threads
     goal_pool = args.goal_pool if args.goal_pool is not None else spec.get("goal_pool")
     on_target = "restart" if lifelong else "nothing"
+    load_start = os.getloadavg()[0]
     t0 = time.perf_counter()
     inst = make_instance(spec["agents"], spec["size"], kind, lifelong, goal_pool, args.steps, args.seed)
     policy = RailgunPolicy.from_pretrained(device="cpu", precision=args.precision, band_rows=args.band_rows)
@@ -108,6 +114,7 @@ def run_case(args: argparse.Namespace) -> dict:
     parts = {"unet": [], "features": [], "shield": [], "simulator": []}
     cpu = {k: [] for k in parts}  # process CPU seconds (all threads): the work, whatever else shares the machine
     arrivals0 = sim.arrivals if lifelong else 0
+    bfs0 = (inst.distances.bfs_count, inst.distances.bfs_seconds)
     clock = lambda: (time.perf_counter(), time.process_time())  # noqa: E731
     for _ in range(args.steps):
         a = clock()
@@ -123,6 +130,8 @@ def run_case(args: argparse.Namespace) -> dict:
         for k, (x, y) in zip(parts, ((b, c), (a, b), (c, d), (d, e))):
             parts[k].append(y[0] - x[0])
             cpu[k].append(y[1] - x[1])
+        if len(parts["unet"]) == 1:
+            bfs_first = (inst.distances.bfs_count - bfs0[0], inst.distances.bfs_seconds - bfs0[1])
         if sim.done:
             break
     steps = len(parts["unet"])
@@ -133,7 +142,7 @@ def run_case(args: argparse.Namespace) -> dict:
     out.update(steps=steps, first_step=first, later_step=later, first_step_s=sum(first.values()),
                later_step_s=sum(later.values()), rss_policy_gib=peak_rss_gib(),
                distance_fields=len(inst.distances), distance_mib=inst.distances.nbytes / 2**20,
-               bfs=inst.distances.bfs_count)
+               bfs=inst.distances.bfs_count, first_step_bfs=bfs_first[0], first_step_bfs_s=bfs_first[1])
     m = sim.metrics()
     out["policy_metrics"] = {k: m[k] for k in ("ISR", "CSR", "a_collisions") if k in m}
     if lifelong:
@@ -158,6 +167,8 @@ def run_case(args: argparse.Namespace) -> dict:
         if lifelong:
             out["pibt_throughput"] = sim.arrivals / len(times)
     out["rss_peak_gib"] = peak_rss_gib()
+    out["load_avg"] = [load_start, os.getloadavg()[0]]
+    out["process_cpu_s"] = time.process_time()
     return out
 
 
@@ -165,7 +176,7 @@ def report(r: dict) -> None:
     print(f"\n{r['case']}: {r['agents']:,} agents on {r['map']} ({r['mode']}), {r['steps']} steps, "
           f"torch threads {r['torch_threads']}")
     print(f"  setup {r['setup_s']:.1f} s; distance store: {r['distance_fields']:,} fields, {r['distance_mib']:.0f} MiB, "
-          f"{r['bfs']:,} BFS")
+          f"{r['bfs']:,} BFS ({r['first_step_bfs']:,} of them in the first step: {r['first_step_bfs_s']:.2f} s)")
     print("  wall seconds (process CPU seconds, all threads)")
     for label in ("first_step", "later_step"):
         p, q = r[label], r[label + "_cpu"]
@@ -177,6 +188,8 @@ def report(r: dict) -> None:
     for who in ("policy", "pibt"):
         if f"{who}_throughput" in r:
             print(f"  {who} throughput {r[f'{who}_throughput']:.1f} goals/step")
+    print(f"  load average {r['load_avg'][0]:.2f} at the start, {r['load_avg'][1]:.2f} at the end; process CPU "
+          f"{r['process_cpu_s']:.0f} s in all")
     print(f"  peak RSS: {r['rss_setup_gib']:.2f} GiB after setup, {r['rss_policy_gib']:.2f} GiB after the policy's "
           f"steps, {r['rss_peak_gib']:.2f} GiB at the end")
 
@@ -192,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--budget-gib", type=float, default=None, help="distance store budget, GiB (default: the case's, else 2)")
     ap.add_argument("--precision", choices=("fp32", "bf16"), default="bf16", help="U-Net arithmetic (default bf16)")
     ap.add_argument("--band-rows", type=int, default=None, help="U-Net row bands (default: automatic)")
+    ap.add_argument("--bfs-threads", type=int, default=None, help="threads of the BFS batches (default: numba's)")
     ap.add_argument("--no-pibt", action="store_true", help="skip PIBT")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, help="append one JSON line per case here")
@@ -210,7 +224,7 @@ def main(argv: list[str] | None = None) -> int:
         cmd = [sys.executable, __file__, "--run-case", case, "--steps", str(args.steps), "--precision", args.precision,
                "--seed", str(args.seed)]
         for flag, value in (("--map", args.map), ("--goal-pool", args.goal_pool), ("--band-rows", args.band_rows),
-                            ("--budget-gib", args.budget_gib)):
+                            ("--budget-gib", args.budget_gib), ("--bfs-threads", args.bfs_threads)):
             if value is not None:
                 cmd += [flag, str(value)]
         cmd += ["--lifelong"] * args.lifelong + ["--no-pibt"] * args.no_pibt

@@ -14,6 +14,7 @@ Stores of fields, one field per distinct goal cell:
 
 from __future__ import annotations
 
+import time
 from collections import OrderedDict
 
 import numba as nb
@@ -201,11 +202,16 @@ class DistanceBudgetError(MemoryError):
 
 
 _UNSEEN = np.uint8(255)
-_WALL = np.uint8(254)
+_WALL = np.uint8(251)
+"""BFS labels of unseen and blocked cells: both above the codes 0..2 and both with low bits 3 (`CODE_BLOCKED`), so
+a label's code is ``label & 3``."""
 
 
 def _bfs_init(obstacles: np.ndarray) -> np.ndarray:
     """The padded map (one blocked ring) the BFS kernels start from: `_WALL` blocked, `_UNSEEN` free, flat."""
+    h, w = obstacles.shape
+    if (h + 2) * (w + 2) >= 1 << 32:
+        raise ValueError(f"a {h}x{w} map is too large for the BFS kernels (at most 2**32 padded cells)")
     blocked = np.pad(obstacles, 1, constant_values=True).ravel()
     return np.where(blocked, _WALL, _UNSEEN).astype(np.uint8)
 
@@ -218,16 +224,19 @@ def _padded_sources(cells: np.ndarray, w: int) -> np.ndarray:
 @nb.njit(cache=True, nogil=True)
 def _bfs_levels(init, wp, src, lab, queue, level_end):
     """BFS from padded cell ``src`` over a padded map ``init`` (row stride ``wp``, `_WALL` / `_UNSEEN`). Leaves
-    the cells in BFS order in ``queue``, ``level_end[d]`` = end in ``queue`` of the cells at distance ``d``, and
-    ``lab`` = ``d mod 3`` on reached cells (`_UNSEEN` / `_WALL` elsewhere). Returns the number of levels.
+    the cells in BFS order in ``queue`` (uint32), ``level_end[d]`` = end in ``queue`` of the cells at distance
+    ``d``, and ``lab`` = ``d mod 3`` on reached cells (`_UNSEEN` / `_WALL` elsewhere). Returns the number of levels.
     Level by level, one byte per cell; the neighbour test is branch-free (every neighbour is written to the
-    queue's next slot, which only advances for unseen ones; the padded queue always has a spare slot)."""
+    queue's next slot, which only advances for unseen ones; the padded queue always has a spare slot). Indices
+    are unsigned (the padding keeps every neighbour in range), which spares numba's negative-index wraparound."""
     lab[:] = init
     if lab[src] == _WALL:
         return 0
+    one = np.uint64(1)
+    wpu = np.uint64(wp)
     lab[src] = 0
-    queue[0] = src
-    head, tail, levels = 0, 1, 0
+    queue[0] = np.uint32(src)
+    head, tail, levels = np.uint64(0), np.uint64(1), 0
     code = np.uint8(0)
     while head < tail:
         level_end[levels] = tail
@@ -235,55 +244,97 @@ def _bfs_levels(init, wp, src, lab, queue, level_end):
         code = np.uint8(1) if code == 0 else (np.uint8(2) if code == 1 else np.uint8(0))
         end = tail
         while head < end:
-            cur = queue[head]
-            head += 1
-            for nb_ in (cur - wp, cur + wp, cur - 1, cur + 1):
+            cur = np.uint64(queue[head])
+            head += one
+            for nb_ in (cur - wpu, cur + wpu, cur - one, cur + one):
                 seen = lab[nb_]
                 unseen = seen == _UNSEEN
                 queue[tail] = nb_
-                tail += unseen
+                tail += np.uint64(unseen)
                 lab[nb_] = code if unseen else seen
     return levels
 
 
 @nb.njit(cache=True, nogil=True)
-def _pack_lab(lab, wp, w, out):
-    """Packed 2-bit codes of the unpadded cells from a BFS's ``lab`` (``d mod 3``, anything above 2 = blocked)."""
+def _pack_lab(lab, wp, w, flat, out):
+    """Packed 2-bit codes of the unpadded cells from a BFS's ``lab`` into ``out``: the rows are copied into
+    ``flat`` (``4 * len(out)`` bytes whose tail past ``H * W`` holds `CODE_BLOCKED`), then each 4 bytes become one
+    (a label's code is its low 2 bits)."""
     h = lab.shape[0] // wp - 2
-    nbytes = out.shape[0]
-    for i in range(nbytes):
-        out[i] = 0
-    v = 0
     for r in range(h):
-        base = (r + 1) * wp + 1
-        for c in range(w):
-            x = lab[base + c]
-            out[v >> 2] |= np.uint8((3 if x > 2 else x) << ((v & 3) * 2))
-            v += 1
-    while v < 4 * nbytes:  # the unused tail of the last byte reads as blocked
-        out[v >> 2] |= np.uint8(3 << ((v & 3) * 2))
-        v += 1
+        s = (r + 1) * wp + 1
+        flat[r * w : (r + 1) * w] = lab[s : s + w]
+    words = flat.view(np.uint32)
+    low = np.uint32(0x03030303)
+    for j in range(out.shape[0]):
+        x = words[j] & low
+        out[j] = np.uint8((x | (x >> 6) | (x >> 12) | (x >> 18)) & np.uint32(0xFF))
+
+
+@nb.njit(cache=True, nogil=True)
+def _bfs_codes_into(init, wp, w, sources, pool, rows, first, step, lab, queue, level_end, flat):
+    """Fields ``first, first + step, ...`` of `_bfs_codes_many`, with one thread's buffers."""
+    for i in range(first, sources.shape[0], step):
+        _bfs_levels(init, wp, sources[i], lab, queue, level_end)
+        _pack_lab(lab, wp, w, flat, pool[rows[i]])
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _bfs_codes_many(init, wp, w, sources, pool, rows, nthreads):
-    """Packed codes of the fields to padded ``sources`` ``(K,)`` into ``pool[rows[k]]``, goals spread over threads."""
-    k = sources.shape[0]
-    for t in nb.prange(nthreads):
-        lab = np.empty(init.shape[0], dtype=np.uint8)
-        queue = np.empty(init.shape[0], dtype=np.int32)
-        level_end = np.empty(init.shape[0] + 1, dtype=np.int32)
-        for i in range(t, k, nthreads):
-            _bfs_levels(init, wp, sources[i], lab, queue, level_end)
-            _pack_lab(lab, wp, w, pool[rows[i]])
+def _bfs_codes_many(init, wp, w, sources, pool, rows, chunks):
+    """Packed codes of the fields to padded ``sources`` ``(K,)`` into ``pool[rows[k]]``, in ``chunks`` chunks
+    (fields ``t, t + chunks, ...``) handed to the threads one at a time as they come free; each field is one
+    serial BFS, so the codes do not depend on the threads."""
+    n = init.shape[0]
+    nflat = 4 * pool.shape[1]
+    for t in nb.prange(chunks):
+        lab = np.empty(n, dtype=np.uint8)
+        queue = np.empty(n + 1, dtype=np.uint32)
+        level_end = np.empty(n + 1, dtype=np.int64)
+        flat = np.full(nflat, np.uint8(3), dtype=np.uint8)
+        _bfs_codes_into(init, wp, w, sources, pool, rows, t, chunks, lab, queue, level_end, flat)
+
+
+_CHUNKS_PER_THREAD = 4
+"""Chunks of a parallel BFS batch per thread: threads that come free take the next chunk (load balance when other
+processes share the cores)."""
+
+
+def _bfs_codes(init: np.ndarray, w: int, sources: np.ndarray, pool: np.ndarray, rows: np.ndarray,
+              threads: int | None = None) -> None:
+    """Write the packed codes of the fields to padded ``sources`` ``(K,)`` into ``pool[rows]`` over the padded map
+    ``init`` of width ``w`` (`_bfs_init`): on ``min(threads, K)`` threads (default and at most numba's thread
+    count), serially in this thread when that is 1. The codes are the same whatever the number of threads."""
+    k = len(sources)
+    if len(rows) != k:
+        raise ValueError(f"{k} sources but {len(rows)} pool rows")
+    if threads is not None and threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    most = nb.get_num_threads()
+    n = min(most if threads is None else threads, most, k)
+    if k == 0:
+        return
+    rows = np.ascontiguousarray(rows, dtype=np.int64)
+    if n == 1:
+        lab = np.empty(init.shape[0], np.uint8)
+        queue = np.empty(init.shape[0] + 1, np.uint32)
+        level_end = np.empty(init.shape[0] + 1, np.int64)
+        flat = np.full(4 * pool.shape[1], CODE_BLOCKED, np.uint8)
+        _bfs_codes_into(init, w + 2, w, sources, pool, rows, 0, 1, lab, queue, level_end, flat)
+        return
+    nb.set_num_threads(n)
+    try:
+        with nb.parallel_chunksize(1):
+            _bfs_codes_many(init, w + 2, w, sources, pool, rows, min(k, _CHUNKS_PER_THREAD * n))
+    finally:
+        nb.set_num_threads(most)
 
 
 @nb.njit(cache=True, nogil=True)
 def _bfs_dense_many(init, wp, w, sources, out):
     """Dense int32 fields ``out`` ``(K, H*W)`` to padded ``sources`` ``(K,)`` (`UNREACHABLE` where not reached)."""
     lab = np.empty(init.shape[0], dtype=np.uint8)
-    queue = np.empty(init.shape[0], dtype=np.int32)
-    level_end = np.empty(init.shape[0] + 1, dtype=np.int32)
+    queue = np.empty(init.shape[0] + 1, dtype=np.uint32)
+    level_end = np.empty(init.shape[0] + 1, dtype=np.int64)
     for i in range(sources.shape[0]):
         levels = _bfs_levels(init, wp, sources[i], lab, queue, level_end)
         row = out[i]
@@ -291,7 +342,7 @@ def _bfs_dense_many(init, wp, w, sources, out):
         start = 0
         for d in range(levels):
             for j in range(start, level_end[d]):
-                p = queue[j]
+                p = np.int64(queue[j])
                 row[(p // wp - 1) * w + p % wp - 1] = d
             start = level_end[d]
 
@@ -421,14 +472,18 @@ class DistanceStore:
     any two adjacent cells, and exact distances come from a walk down the codes, remembered per agent and
     updated by +-1 as agents move (`cell_distances`).
 
-    `slots` maps goal cells to rows, computing missing fields in one parallel numba call (a lifelong goal
-    change costs one BFS per new distinct goal). The pool grows on demand up to ``budget_bytes``; when full,
+    `slots` maps goal cells to rows, computing missing fields in one numba call, the goals spread over ``threads``
+    threads (default numba's; the codes are the same on any number; a lifelong goal change costs one BFS per new
+    distinct goal). The pool grows on demand up to ``budget_bytes``; when full,
     the least recently used fields outside the goals asked for are overwritten. Rows of fields in use do not
     move. `DistanceBudgetError` when the goals asked for at once need more than the budget.
     """
 
-    def __init__(self, obstacles: np.ndarray, budget_bytes: int = DEFAULT_BUDGET_BYTES) -> None:
+    def __init__(self, obstacles: np.ndarray, budget_bytes: int = DEFAULT_BUDGET_BYTES,
+                 threads: int | None = None) -> None:
         obstacles = np.ascontiguousarray(obstacles, dtype=np.bool_)
+        if threads is not None and threads < 1:
+            raise ValueError(f"threads must be >= 1 (or None for numba's thread count), got {threads}")
         if obstacles.ndim != 2 or obstacles.size == 0:
             raise ValueError(f"obstacles must be a non-empty (H, W) array, got shape {obstacles.shape}")
         self.obstacles = obstacles
@@ -447,8 +502,12 @@ class DistanceStore:
         self._used_at = np.empty(0, dtype=np.int64)
         self._clock = 0
         self._memo: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.threads = threads
+        """Threads the BFS of a batch of new goals runs on (None: numba's thread count; 1: serially)."""
         self.bfs_count = 0
         """Fields computed so far (each one BFS)."""
+        self.bfs_seconds = 0.0
+        """Wall seconds spent computing them."""
 
     def __len__(self) -> int:
         return int((self._goal_of >= 0).sum())
@@ -508,8 +567,9 @@ class DistanceStore:
             free_rows = np.sort(np.concatenate([free_rows, victims]))
         rows = free_rows[:k]
         sources = _padded_sources(np.stack([new_goals // self.width, new_goals % self.width], axis=1), self.width)
-        _bfs_codes_many(self._bfs_init, self.width + 2, self.width, sources, self.codes, rows,
-                        max(1, min(nb.get_num_threads(), k)))
+        t0 = time.perf_counter()
+        _bfs_codes(self._bfs_init, self.width, sources, self.codes, rows, self.threads)
+        self.bfs_seconds += time.perf_counter() - t0
         self.bfs_count += k
         self._slot_of[new_goals] = rows
         self._goal_of[rows] = new_goals
@@ -568,12 +628,14 @@ class DistanceStore:
 
 class DistanceStores:
     """Distance stores of several grids, least recently used dropped beyond ``max_grids``: the one accessor
-    every policy uses (`distance_store` is the process-wide instance). Grids are matched by content."""
+    every policy uses (`distance_store` is the process-wide instance). Grids are matched by content; new stores get
+    ``budget_bytes`` and ``threads``."""
 
-    def __init__(self, max_grids: int = 16, budget_bytes: int = DEFAULT_BUDGET_BYTES) -> None:
+    def __init__(self, max_grids: int = 16, budget_bytes: int = DEFAULT_BUDGET_BYTES,
+                 threads: int | None = None) -> None:
         if max_grids < 1:
             raise ValueError(f"max_grids must be >= 1, got {max_grids}")
-        self.max_grids, self.budget_bytes = int(max_grids), int(budget_bytes)
+        self.max_grids, self.budget_bytes, self.threads = int(max_grids), int(budget_bytes), threads
         self._stores: OrderedDict[tuple, DistanceStore] = OrderedDict()
         self._last: tuple[np.ndarray, DistanceStore] | None = None
 
@@ -587,7 +649,7 @@ class DistanceStores:
         key = (obs.shape, obs.tobytes())
         store = self._stores.get(key)
         if store is None:
-            store = self._stores[key] = DistanceStore(obs, self.budget_bytes)
+            store = self._stores[key] = DistanceStore(obs, self.budget_bytes, self.threads)
             while len(self._stores) > self.max_grids:
                 self._stores.popitem(last=False)
         else:

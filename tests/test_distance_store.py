@@ -1,5 +1,7 @@
 """The compact distance store: 2-bit fields per distinct goal, exact distances, LRU budget, one accessor."""
 
+from collections import deque
+
 import numpy as np
 import pytest
 
@@ -82,6 +84,40 @@ def test_closer_is_the_dense_comparison_on_every_adjacent_pair():
                 if 0 <= rr < h and 0 <= cc < w and not obs[rr, cc]:
                     u = rr * w + cc
                     assert closer(codes, k, u, v) == (dense[k, u] < dense[k, v])
+
+
+def python_bfs_codes(obs, goal):
+    """Packed 2-bit codes of the field to flat ``goal``, by a plain-Python BFS (code 3: blocked or unreachable)."""
+    h, w = obs.shape
+    dist = [-1] * (h * w)
+    if not obs.flat[goal]:
+        dist[goal] = 0
+        todo = deque([goal])
+        while todo:
+            v = todo.popleft()
+            r, c = divmod(v, w)
+            for rr, cc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
+                if 0 <= rr < h and 0 <= cc < w and not obs[rr, cc] and dist[rr * w + cc] < 0:
+                    dist[rr * w + cc] = dist[v] + 1
+                    todo.append(rr * w + cc)
+    codes = [3 if d < 0 else d % 3 for d in dist] + [3] * ((-h * w) % 4)
+    return [codes[i] | codes[i + 1] << 2 | codes[i + 2] << 4 | codes[i + 3] << 6 for i in range(0, len(codes), 4)]
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (1, 9), (7, 1), (13, 17), (24, 32), (41, 29)])
+def test_parallel_bfs_codes_equal_serial_and_plain_python_bfs(shape):
+    """The store's codes are the same on 1, 2 and 3 threads and equal a plain-Python BFS, on maps whose width is and
+    is not a multiple of 4, with goals on obstacles and in small components."""
+    rng = np.random.default_rng(sum(shape))
+    h, w = shape
+    obs = rng.random(shape) < 0.3
+    goals = np.unique(rng.integers(h * w, size=40))
+    want = np.array([python_bfs_codes(obs, int(g)) for g in goals], dtype=np.uint8)
+    for threads in (1, 2, 3):
+        store = DistanceStore(obs, threads=threads)
+        rows = store.slots(goals)
+        assert store.bfs_count == len(goals)
+        assert (store.codes[rows] == want).all(), threads
 
 
 def test_tracked_distances_follow_moving_agents_and_goal_changes():
