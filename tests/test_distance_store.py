@@ -118,6 +118,8 @@ def test_parallel_bfs_codes_equal_serial_and_plain_python_bfs(shape):
         rows = store.slots(goals)
         assert store.bfs_count == len(goals)
         assert (store.codes[rows] == want).all(), threads
+    with pytest.raises(ValueError, match="threads must be >= 1"):
+        DistanceStore(obs, threads=0)
 
 
 def test_tracked_distances_follow_moving_agents_and_goal_changes():
