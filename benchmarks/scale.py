@@ -13,11 +13,11 @@ weights, shielded, the shield's defaults) and ``Simulator.step``, each step spli
 per-agent gather, preferences and PIBT) and simulator seconds; the first step (all BFS fields of the goals, inside
 "features": their count and seconds are reported) is shown on its own. Then PIBT (`PIBTPolicy`) on the same
 instance. Process CPU seconds (all threads) stand beside the wall seconds, and the load average (1 minute) at the
-start and the end of each case is printed: other processes may share the cores. Lifelong (``on_target="restart"``): throughput = goals
-reached per step. ``--map warehouse``: a warehouse-like map (`warehouse_grid` scaled up), goals next to shelves;
-``--goal-pool K`` draws the lifelong goals from K of those cells (the distance store holds one field per distinct
-goal, 2 bits per cell: K fields of H*W/4 bytes each must fit ``--budget-gib``). ``--bfs-threads 1`` computes the
-fields serially (default: numba's thread count).
+start and the end of each case is printed: other processes may share the cores. Lifelong (``on_target="restart"``):
+throughput = goals reached per step. ``--map warehouse``: a warehouse-like map (`warehouse_grid` scaled up), goals
+next to shelves; ``--goal-pool K`` draws the lifelong goals from K of those cells (the distance store holds one
+field per distinct goal, 2 bits per cell: K fields of H*W/4 bytes each must fit ``--budget-gib``).
+``--bfs-threads 1`` computes the fields serially (default: numba's thread count).
 
 Usage: ``nice -n 10 python benchmarks/scale.py --quick`` (1k-256, 3 steps) or
 ``python benchmarks/scale.py --cases 1k-256,10k-512 --steps 5 [--lifelong] [--map warehouse] [--no-pibt]``.
