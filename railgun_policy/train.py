@@ -2,8 +2,8 @@
 
 Loss: cross-entropy over agent cells only. AdamW (betas 0.9/0.999, weight decay 1e-3), linear warm-up then
 cosine decay per step, gradient clipping, bf16 autocast (CPU and CUDA) and channels_last. Every epoch:
-validation accuracy on agent cells (held-out maps) and a rollout check (CSR and SoC of the shielded policy
-on held-out maze instances). Checkpoints: ``OUT/last`` every epoch (with the trainer state, for
+validation accuracy on agent cells (held-out maps) and a rollout check (CSR and SoC of the policy with and
+without the shield on the same fresh instances of held-out maps). Checkpoints: ``OUT/last`` every epoch (with the trainer state, for
 ``--resume``) and ``OUT/best`` (best validation accuracy); a CSV log ``OUT/log.csv``.
 
     railgun train --data data/paper --preset small --epochs 4 --out runs/small
@@ -125,10 +125,11 @@ def lr_at(step: int, total: int, base: float, warmup: int) -> float:
 
 
 def rollout_check(policy: RailgunPolicy, dataset_root: str, num_instances: int, num_agents: int, seed: int,
-                  val_fraction: float = 0.1, progress: bool = False) -> dict:
-    """CSR and mean SoC of the shielded policy on fresh instances of held-out (validation) maps; ``val_fraction``
-    must be the training run's, so that the maps are the ones `ExpertDataset` held out. ``progress``: a bar
-    over the instances."""
+                  val_fraction: float = 0.1, progress: bool = False, shield: bool = True) -> dict:
+    """CSR and mean SoC of the policy (``shield``: with the default shield, else unshielded, both with their
+    default sampling) on fresh instances of held-out (validation) maps under POGEMA's soft collisions;
+    ``val_fraction`` must be the training run's, so that the maps are the ones `ExpertDataset` held out.
+    ``progress``: a bar over the instances."""
     import json
 
     from tqdm.auto import tqdm
@@ -147,15 +148,16 @@ def rollout_check(policy: RailgunPolicy, dataset_root: str, num_instances: int, 
         val_maps = np.arange(preset.num_maps)
     csr, soc = [], []
     policy.model.eval()
-    for k in tqdm(range(num_instances), desc="rollout check", unit="episode", leave=False, disable=not progress):
+    desc = "rollout check" if shield else "rollout check (unshielded)"
+    for k in tqdm(range(num_instances), desc=desc, unit="episode", leave=False, disable=not progress):
         m = int(val_maps[k % len(val_maps)])
         grid = map_for(preset, m, settings["seed"], dataset_root)
         free = int((~grid.obstacles).sum())
         starts, goals = sample_starts_goals(grid, min(num_agents, free // 2), np.random.default_rng([seed, 99, k]))
         sim = Simulator(Instance(grid, starts, goals), max_episode_steps=128)
-        policy.reset(seed=k)
+        episode = policy.episode(shield=True if shield else None, seed=k)
         while not sim.done:
-            sim.step(policy.act(sim))  # the shield and sampling at their defaults
+            sim.step(episode.act(sim))
         met = sim.metrics()
         csr.append(met["CSR"])
         soc.append(met["SoC"])
@@ -252,9 +254,13 @@ def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
         if rank == 0:
             val = evaluate(model, val_loader, device, cfg.val_batches, autocast, progress=progress)
             policy = RailgunPolicy(model, fs.name, device, meta={"preset": cfg.preset})
-            roll = (rollout_check(policy, cfg.data, cfg.rollout_instances, cfg.rollout_agents, cfg.seed, cfg.val_fraction,
-                                  progress=progress)
-                    if cfg.rollout_instances else {})
+            roll = {}
+            if cfg.rollout_instances:
+                roll = rollout_check(policy, cfg.data, cfg.rollout_instances, cfg.rollout_agents, cfg.seed,
+                                     cfg.val_fraction, progress=progress)
+                bare = rollout_check(policy, cfg.data, cfg.rollout_instances, cfg.rollout_agents, cfg.seed,
+                                     cfg.val_fraction, progress=progress, shield=False)
+                roll |= {f"{k}_unshielded": v for k, v in bare.items()}
             row = {"epoch": epoch + 1, "step": step, "train_loss": loss_sum / max(seen, 1),
                    "train_acc": correct_sum / max(cells_sum, 1), **val, **roll,
                    "samples_per_s": seen * world / max(train_time, 1e-9), "epoch_seconds": train_time}
@@ -302,9 +308,14 @@ def evaluate(model: UNet, loader: DataLoader, device, max_batches: int, autocast
 
 
 def _append_csv(path: Path, row: dict) -> None:
+    """Append ``row``; a log begun with other columns (an older run resumed) keeps its header."""
     new = not path.exists()
+    fields = list(row)
+    if not new:
+        with open(path, newline="") as f:
+            fields = next(csv.reader(f), fields)
     with open(path, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(row))
+        w = csv.DictWriter(f, fieldnames=fields, restval="", extrasaction="ignore")
         if new:
             w.writeheader()
         w.writerow(row)

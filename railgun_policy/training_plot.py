@@ -44,6 +44,8 @@ def plot_log(log_csv: str | Path, png: str | Path | None = None) -> Path:
     ax_acc.plot(epochs, cols["val_acc"], "s-", label="validation")
     if "rollout_CSR" in cols:
         ax_acc.plot(epochs, cols["rollout_CSR"], "^--", label="rollout CSR (shielded)")
+    if "rollout_CSR_unshielded" in cols:
+        ax_acc.plot(epochs, cols["rollout_CSR_unshielded"], "v:", label="rollout CSR (unshielded)")
     ax_acc.set(xlabel="epoch", ylabel="fraction", title="accuracy on agent cells", ylim=(0.0, 1.02))
     for ax in (ax_loss, ax_acc):
         ax.grid(alpha=0.3)

@@ -15,7 +15,9 @@ import torch
 from railgun_policy.cli import main as cli_main
 from railgun_policy.data import generate_dataset, get_preset
 from railgun_policy.policy import RailgunPolicy, load_checkpoint
-from railgun_policy.train import TrainConfig, load_trainer_state, lr_at, masked_cross_entropy, train
+from railgun_policy.features import get_feature_set
+from railgun_policy.train import TrainConfig, _append_csv, load_trainer_state, lr_at, masked_cross_entropy, rollout_check, train
+from railgun_policy.unet import UNet, UNetConfig
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -76,6 +78,7 @@ def test_short_run_checkpoints_and_resume(data, tmp_path):
                       rollout_instances=1, rollout_agents=4, lr=3e-3, warmup_steps=2)
     whole = train(cfg, progress=False)
     assert whole["epoch"] == 2 and 0.0 <= whole["val_acc"] <= 1.0 and 0.0 <= whole["rollout_CSR"] <= 1.0
+    assert 0.0 <= whole["rollout_CSR_unshielded"] <= 1.0 and whole["rollout_SoC_unshielded"] > 0
     for sub in ("last", "best"):
         RailgunPolicy.from_pretrained(tmp_path / "whole" / sub)
 
@@ -198,3 +201,26 @@ def test_cli_run_shows_validation_and_rollout_bars_and_plots_its_log(data, tmp_p
           "--batch-size", "16", "--workers", "0", "--max-steps-per-epoch", "1", "--rollout-instances", "1",
           "--no-progress"])
     assert "validation" not in capsys.readouterr().err
+
+
+def test_rollout_check_measures_the_policy_with_and_without_the_shield(data):
+    """An untrained U-Net (near-uniform moves) reaches the goals only with the shield's PIBT distance order:
+    the unshielded check sees what the shielded one hides."""
+    torch.manual_seed(0)
+    fs = get_feature_set(None)
+    model = UNet(UNetConfig.preset("tiny", in_channels=fs.num_channels, obstacle_channel=fs.obstacle_channel))
+    policy = RailgunPolicy(model, fs.name, "cpu")
+    shielded = rollout_check(policy, str(data), 4, 4, seed=0)
+    bare = rollout_check(policy, str(data), 4, 4, seed=0, shield=False)
+    assert shielded["rollout_CSR"] == 1.0 and bare["rollout_CSR"] == 0.0
+    assert bare["rollout_SoC"] > shielded["rollout_SoC"]
+    assert rollout_check(policy, str(data), 4, 4, seed=0, shield=False) == bare  # seeded
+
+
+def test_log_of_an_older_run_keeps_its_columns(tmp_path):
+    """A resumed run whose log began without the unshielded columns appends rows under the old header."""
+    log = tmp_path / "log.csv"
+    _append_csv(log, {"epoch": 1, "val_acc": 0.5, "rollout_CSR": 1.0})
+    _append_csv(log, {"epoch": 2, "val_acc": 0.6, "rollout_CSR": 0.5, "rollout_CSR_unshielded": 0.25})
+    _append_csv(log, {"epoch": 3, "val_acc": 0.7})
+    assert log.read_text().splitlines() == ["epoch,val_acc,rollout_CSR", "1,0.5,1.0", "2,0.6,0.5", "3,0.7,"]
