@@ -97,8 +97,6 @@ class LifelongLaCAM:
         self._replans = 0
         self._since_goal: np.ndarray | None = None  # steps since each agent's last goal (carry_priorities)
         self._goals_seen: np.ndarray | None = None
-        self._planned_goals: np.ndarray | None = None  # the simulator's goals at the last re-plan
-        self._released_mask: np.ndarray | None = None  # agents handed a new goal since the last re-plan
         self._rng = np.random.default_rng(self.seed)
         self.stats = {"replans": 0, "planned": 0, "pibt_steps": 0, "released_steps": 0}
 
@@ -113,8 +111,6 @@ class LifelongLaCAM:
         sol = self.planner.plan(window, time_limit=self.replan_time_limit, seed=seed, node_limit=self.replan_node_limit,
                                 priorities=self._since_goal if self.carry_priorities else None)
         self._plan, self._next = None, 0
-        self._planned_goals = np.asarray(sim.goal_cells).copy()
-        self._released_mask = np.zeros(len(self._planned_goals), dtype=bool)
         if sol.solved:
             self.stats["planned"] += 1
             paths = sol.paths[1: self.replan_every + 1]
@@ -126,12 +122,12 @@ class LifelongLaCAM:
             self.reset()
         pos = sim.positions
         self._count_steps_since_goal(sim.goal_cells)
-        released = self._released(sim)
+        released = self._released()
         on_plan = ~released
         if self._plan is None or self._next >= len(self._plan) or (
                 self._next > 0 and not np.array_equal(self._plan[self._next - 1][on_plan], pos[on_plan])):
             self._replan(sim)
-            released = np.zeros(len(pos), dtype=bool)
+            released = self._released()  # none: no plan step executed yet
         if self._plan is None:
             self.stats["pibt_steps"] += 1
             return self._fallback.act(sim)
@@ -151,14 +147,13 @@ class LifelongLaCAM:
         self.stats["released_steps"] += 1
         return actions
 
-    def _released(self, sim) -> np.ndarray:
-        """``(N,)`` bool: agents handed a new goal since the last re-plan (with ``release_arrivals``; once
-        released an agent stays so until the next re-plan, even if its goal stream returns to the planned goal)."""
-        n = len(sim.goal_cells)
-        if not self.release_arrivals or self._planned_goals is None or len(self._planned_goals) != n:
-            return np.zeros(n, dtype=bool)
-        self._released_mask |= np.asarray(sim.goal_cells) != self._planned_goals
-        return self._released_mask.copy()
+    def _released(self) -> np.ndarray:
+        """``(N,)`` bool: agents handed a new goal since the last re-plan (with ``release_arrivals``): their
+        last goal came fewer steps ago than the ``_next`` plan steps executed since it. Once released an agent
+        stays so until the next re-plan, even if its goal stream returns to the planned goal."""
+        if not self.release_arrivals or self._plan is None:
+            return np.zeros(len(self._since_goal), dtype=bool)
+        return self._since_goal < self._next
 
     def _step_around_plan(self, sim, planned_next: np.ndarray, released: np.ndarray) -> np.ndarray:
         """One PIBT step in which the agents on the plan make its moves (fixed) and the released ones head for
@@ -171,15 +166,14 @@ class LifelongLaCAM:
         store = sim.instance.distances
         cells = np.asarray(sim.cells, dtype=np.int32)
         goal_cells = np.asarray(sim.goal_cells, dtype=np.int32)
-        n, w = len(cells), sim.width
+        n = len(cells)
         costs = store.neighbour_costs(goal_cells, cells)
         prefs = np.empty((n, 5), dtype=np.int64)
         distance_preferences_kernel(cells, nbr, costs, self._rng.random((n, 5)), prefs)
         h_max = costs[:, 0][costs[:, 0] < UNREACHABLE].max(initial=0)
         priorities = self._since_goal + np.minimum(costs[:, 0], h_max) / (h_max + 1.0)
         fixed = np.where(released[:, None], -1, planned_next)
-        goals = np.stack([goal_cells // w, goal_cells % w], axis=1)
-        _, actions = pibt_step(obstacles, sim.positions, prefs, priorities, fixed=fixed, goals=goals,
+        _, actions = pibt_step(obstacles, sim.positions, prefs, priorities, fixed=fixed, goals=sim.goals,
                                distances=store, swap=True, nbr=nbr)
         return actions
 
