@@ -228,12 +228,18 @@ def warehouse_zones(
     start_cols[side_cols] = True
     start_cols[w - 1 - side_cols] = True
     starts = start_rows[:, None] & start_cols[None, :] & ~obstacles
-    goals = np.zeros((h, w), dtype=bool)
+    return starts, shelf_side_cells(obstacles)
+
+
+def shelf_side_cells(obstacles: np.ndarray) -> np.ndarray:
+    """``(H, W)`` bool: the free cells right above or below an obstacle cell (a warehouse's shelves), POGEMA's
+    03-warehouse goal zone."""
+    obstacles = np.asarray(obstacles, dtype=bool)
+    goals = np.zeros(obstacles.shape, dtype=bool)
     goals[:-1] |= obstacles[1:]
     goals[1:] |= obstacles[:-1]
     shelf_col = obstacles.any(axis=0)
-    goals &= ~obstacles & shelf_col[None, :]
-    return starts, goals
+    return goals & ~obstacles & shelf_col[None, :]
 
 
 # -------------------------------------------------------------------------------------- rooms, city

@@ -3,7 +3,8 @@
 Loss: cross-entropy over agent cells only. AdamW (betas 0.9/0.999, weight decay 1e-3), linear warm-up then
 cosine decay per step, gradient clipping, bf16 autocast (CPU and CUDA) and channels_last. Every epoch:
 validation accuracy on agent cells (held-out maps) and a rollout check (CSR and SoC of the policy with and
-without the shield on the same fresh instances of held-out maps). Checkpoints: ``OUT/last`` every epoch (with the trainer state, for
+without the shield on the same fresh instances of held-out maps; on a lifelong dataset also the shielded
+policy's throughput in lifelong episodes there, ``rollout_throughput``). Checkpoints: ``OUT/last`` every epoch (with the trainer state, for
 ``--resume``) and ``OUT/best`` (best validation accuracy); a CSV log ``OUT/log.csv``.
 
     railgun train --data data/paper --preset small --epochs 4 --out runs/small
@@ -169,6 +170,42 @@ def rollout_check(policy: RailgunPolicy, dataset_root: str, num_instances: int, 
     return {"rollout_CSR": float(np.mean(csr)), "rollout_SoC": float(np.mean(soc))}
 
 
+def lifelong_rollout_check(policy: RailgunPolicy, dataset_root: str, num_instances: int, num_agents: int, seed: int,
+                           val_fraction: float = 0.1, steps: int = 128, progress: bool = False) -> dict:
+    """Mean throughput of the shielded policy in lifelong episodes of ``steps`` steps on held-out maps of a
+    lifelong dataset (goal streams as the dataset's, `railgun_policy.data.lifelong.lifelong_instance`)."""
+    import json
+
+    from tqdm.auto import tqdm
+
+    from railgun_env import Simulator
+
+    from .data.dataset import split_maps
+    from .data.generate import map_for, map_kind_of
+    from .data.lifelong import lifelong_instance
+    from .data.presets import DatasetPreset
+
+    settings = json.loads((Path(dataset_root) / "settings.json").read_text())
+    preset = DatasetPreset.from_json(settings["preset"])
+    _, val_maps = split_maps(preset.num_maps, val_fraction)
+    if len(val_maps) == 0:
+        val_maps = np.arange(preset.num_maps)
+    throughput = []
+    policy.model.eval()
+    for k in tqdm(range(num_instances), desc="lifelong rollout check", unit="episode", leave=False, disable=not progress):
+        m = int(val_maps[k % len(val_maps)])
+        grid = map_for(preset, m, settings["seed"], dataset_root)
+        free = int((~grid.obstacles).sum())
+        inst_seed = int(np.random.SeedSequence([seed, 98, k]).generate_state(1)[0])
+        inst = lifelong_instance(grid, map_kind_of(preset, m, settings["seed"]), min(num_agents, free // 2), inst_seed, steps)
+        sim = Simulator(inst, on_target="restart", max_episode_steps=steps)
+        episode = policy.episode(shield=True, seed=k)
+        while not sim.done:
+            sim.step(episode.act(sim))
+        throughput.append(sim.metrics()["avg_throughput"])
+    return {"rollout_throughput": float(np.mean(throughput))}
+
+
 def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
           on_epoch_end: Callable[[dict], None] | None = None) -> dict:
     """Run (or resume) training; returns the last epoch's log row. ``progress``: bars for the epoch's steps, the
@@ -195,6 +232,7 @@ def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
         raise DatasetError(f"{cfg.data}: the training maps hold no solved instance (no sample to train on); "
                            "generate the data with a larger expert budget")
     fs = train_ds.feature_set
+    lifelong_data = train_ds.manifest.get("expert", {}).get("algo") == "lacam-lifelong"
     if len(val_ds) == 0 and rank == 0:
         print(f"railgun train: no validation maps (the split is by map, and {cfg.data} has "
               f"{len(train_ds.manifest['shards'])}): val_acc is not measured and OUT/best is the last epoch",
@@ -266,6 +304,9 @@ def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
                 bare = rollout_check(policy, cfg.data, cfg.rollout_instances, cfg.rollout_agents, cfg.seed,
                                      cfg.val_fraction, progress=progress, shield=False)
                 roll |= {f"{k}_unshielded": v for k, v in bare.items()}
+                if lifelong_data:
+                    roll |= lifelong_rollout_check(policy, cfg.data, cfg.rollout_instances, cfg.rollout_agents, cfg.seed,
+                                                   cfg.val_fraction, progress=progress)
             row = {"epoch": epoch + 1, "step": step, "train_loss": loss_sum / max(seen, 1),
                    "train_acc": correct_sum / max(cells_sum, 1), **val, **roll,
                    "samples_per_s": seen * world / max(train_time, 1e-9), "epoch_seconds": train_time}

@@ -9,6 +9,7 @@ atomically), and the manifest is written last. Local process pool by default; Ra
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import sys
@@ -126,14 +127,8 @@ def map_for(preset: DatasetPreset, map_index: int, seed: int, root: str | Path |
         if root is None:
             raise DatasetError("a dataset of given maps needs its folder to read its maps.json")
         return _dataset_maps(str(Path(root).resolve()))[preset.map_names[map_index]]
-    rng = np.random.default_rng([seed, map_index, 0])
-    map_seed = int(rng.integers(2**31))
-    kind = preset.map_kind
+    rng, map_seed, kind = _map_draw(preset, map_index, seed)
     height, width = preset.height, preset.width
-    if kind == "mix":
-        kinds = [k for k, _ in preset.map_mix]
-        weights = np.array([w for _, w in preset.map_mix], dtype=np.float64)
-        kind = kinds[int(rng.choice(len(kinds), p=weights / weights.sum()))]
     if preset.size_range is not None:
         height, width = (int(v) for v in rng.integers(preset.size_range[0], preset.size_range[1] + 1, size=2))
     if kind == "maze":
@@ -156,6 +151,23 @@ def map_for(preset: DatasetPreset, map_index: int, seed: int, root: str | Path |
         raise ValueError(f"preset map_kind must be one of 'maze', 'random', 'rooms', 'city', 'warehouse', 'mix', "
                          f"'files', got {preset.map_kind!r}")
     return Grid(grid.obstacles, name=f"{preset.name}-map-{map_index:05d}")
+
+
+def _map_draw(preset: DatasetPreset, map_index: int, seed: int) -> tuple[np.random.Generator, int, str]:
+    """The map's random stream (after its seed and kind were drawn), its generator seed and its kind."""
+    rng = np.random.default_rng([seed, map_index, 0])
+    map_seed = int(rng.integers(2**31))
+    kind = preset.map_kind
+    if kind == "mix":
+        kinds = [k for k, _ in preset.map_mix]
+        weights = np.array([w for _, w in preset.map_mix], dtype=np.float64)
+        kind = kinds[int(rng.choice(len(kinds), p=weights / weights.sum()))]
+    return rng, map_seed, kind
+
+
+def map_kind_of(preset: DatasetPreset, map_index: int, seed: int) -> str:
+    """The generator kind of the preset's ``map_index``-th map (``"files"`` for given maps)."""
+    return "files" if preset.map_kind == "files" else _map_draw(preset, map_index, seed)[2]
 
 
 _MAPS_CACHE: dict[str, dict[str, Grid]] = {}
@@ -232,13 +244,25 @@ def generate_shard(preset: DatasetPreset, map_index: int, seed: int, out_dir: st
 
     warm_up()  # once per process: compiling must not eat the expert's time limit
     grid = grid if grid is not None else map_for(preset, map_index, seed, out_dir)
-    trajs = []
-    for agents, inst_seed in scenario_seeds(preset, map_index, seed, grid):
-        starts, goals = sample_starts_goals(grid, agents, np.random.default_rng(inst_seed))
-        inst = Instance(grid, starts, goals, name=grid.name, seed=inst_seed)
-        trajs.append(solve_instance(inst, preset, inst_seed))
+    scenarios = scenario_seeds(preset, map_index, seed, grid)
+    if preset.mode == "lifelong":
+        from .lifelong import lifelong_episodes
+
+        trajs, episodes = lifelong_episodes(preset, grid, map_kind_of(preset, map_index, seed), scenarios)
+        atomic_write_text(episodes_file(out_dir, map_index), json.dumps({"map_index": map_index, "episodes": episodes}) + "\n")
+    else:
+        trajs = []
+        for agents, inst_seed in scenarios:
+            starts, goals = sample_starts_goals(grid, agents, np.random.default_rng(inst_seed))
+            inst = Instance(grid, starts, goals, name=grid.name, seed=inst_seed)
+            trajs.append(solve_instance(inst, preset, inst_seed))
     size = Shard(grid, trajs).save(Path(out_dir) / shard_name(map_index))
     return shard_stats(trajs, size)
+
+
+def episodes_file(out_dir: str | Path, map_index: int) -> Path:
+    """A lifelong dataset's statistics of the episodes of one map (written before its shard)."""
+    return Path(out_dir) / f"map-{map_index:05d}.json"
 
 
 def shard_stats(trajs: list[Trajectory], size: int) -> dict:
@@ -267,7 +291,8 @@ def shard_is_done(path: Path, preset: DatasetPreset, map_index: int, seed: int) 
         problem = str(exc)
     else:
         expected = scenario_seeds(preset, map_index, seed)
-        found = [(t.num_agents, t.seed) for t in shard.trajectories]
+        # (a lifelong scenario is stored as one trajectory per labelled state, all with the scenario's seed)
+        found = [key for key, _ in itertools.groupby((t.num_agents, t.seed) for t in shard.trajectories)]
         if found != expected:
             problem = f"{path}: holds scenarios {found[:3]}..., expected {expected[:3]}..."
         elif not np.array_equal(shard.grid.obstacles, map_for(preset, map_index, seed, path.parent).obstacles):
@@ -321,9 +346,14 @@ def generate_dataset(
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    settings = {"format": "railgun-dataset-v1", "preset": preset.to_json(), "seed": seed,
-                "expert": {"algo": "lacam*", "node_limit": preset.node_limit, "options": preset.expert_options,
-                           "time_limit": preset.time_limit, "deterministic": preset.deterministic}}
+    if preset.mode == "lifelong":
+        from dataclasses import asdict
+
+        expert = {"algo": "lacam-lifelong", "options": asdict(preset.teacher()), "deterministic": preset.deterministic}
+    else:
+        expert = {"algo": "lacam*", "node_limit": preset.node_limit, "options": preset.expert_options,
+                  "time_limit": preset.time_limit, "deterministic": preset.deterministic}
+    settings = {"format": "railgun-dataset-v1", "preset": preset.to_json(), "seed": seed, "expert": expert}
     if preset.map_kind == "files":
         if grids is None or list(grids) != list(preset.map_names):
             raise DatasetError("a preset of given maps needs those maps (grids=map_sources(...)) in its order")
@@ -414,6 +444,10 @@ def write_manifest(out: Path, preset: DatasetPreset, settings: dict, elapsed: fl
     }
     if preset.map_kind == "files":
         manifest["maps"] = {"file": MAPS_FILE, "names": list(preset.map_names)}
+    if preset.mode == "lifelong":
+        from .lifelong import teacher_throughput
+
+        manifest["teacher_throughput"] = teacher_throughput([episodes_file(out, m) for m in range(preset.num_maps)])
     if elapsed is not None:
         manifest["last_run_seconds"] = elapsed
     atomic_write_text(out / MANIFEST_FILE, json.dumps(manifest, indent=2) + "\n")

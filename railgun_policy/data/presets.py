@@ -33,6 +33,13 @@ class DatasetPreset:
     ``agent_densities`` (``(fraction, scenarios_per_map)`` pairs) replaces ``scenarios``: a map gets
     ``round(fraction * free cells of its largest component)`` agents (at least 2, at most ``max_agents``)
     per level, so one preset covers sparse and dense maps of every size.
+
+    ``mode="lifelong"``: every scenario is a lifelong episode of ``episode_steps`` steps (POGEMA's goal
+    streams: each next goal uniform over the agent's component, on warehouse-like maps over the cells beside the
+    shelves) driven by the lifelong teacher (`railgun_policy.planners.lifelong.LifelongLaCAM`, its
+    `railgun_policy.settings.LifelongLaCAMConfig` fields in ``expert_options``; ``node_limit`` and
+    ``time_limit`` are the one-shot expert's and unused), and every ``label_stride``-th state is stored with
+    the teacher's next joint action (`railgun_policy.data.lifelong`).
     """
 
     name: str
@@ -55,6 +62,9 @@ class DatasetPreset:
     description: str = ""
     map_names: tuple[str, ...] = ()
     maps_digest: str = ""
+    mode: str = "mapf"
+    episode_steps: int = 256
+    label_stride: int = 1
 
     def __post_init__(self) -> None:
         problems = []
@@ -85,6 +95,17 @@ class DatasetPreset:
                 problems.append(f"agent_densities entries must be (0 < fraction < 1, count >= 1), got {tuple(pair)!r}")
         whole("max_agents", 1)
         whole("num_maps", 1)
+        whole("episode_steps", 1)
+        whole("label_stride", 1)
+        if self.mode not in MODES:
+            problems.append(f"mode must be one of {MODES}, got {self.mode!r}")
+        elif self.mode == "lifelong":
+            from ..settings import LifelongLaCAMConfig
+
+            try:
+                LifelongLaCAMConfig(**self.expert_options)
+            except (TypeError, ValueError) as exc:
+                problems.append(f"a lifelong preset's expert_options are LifelongLaCAMConfig fields: {exc}")
         whole("max_horizon", 1)
         if self.node_limit is not None:
             whole("node_limit", 1)
@@ -107,8 +128,18 @@ class DatasetPreset:
     @property
     def deterministic(self) -> bool:
         """Whether the expert's budget is a node count (so a seed fixes the whole dataset)."""
+        if self.mode == "lifelong":  # node and turn budgets per re-plan; its time limit is the safety net
+            return self.teacher().replan_time_limit >= 5.0
         budgeted = self.node_limit is not None or self.expert_options.get("refine_turns") is not None
         return budgeted and self.time_limit >= 5.0
+
+    def teacher(self):
+        """The lifelong teacher's settings (`railgun_policy.settings.LifelongLaCAMConfig`) of a lifelong preset."""
+        from ..settings import LifelongLaCAMConfig
+
+        if self.mode != "lifelong":
+            raise ValueError(f"dataset preset {self.name!r} is a {self.mode} preset: its expert is LaCAM*, not the lifelong teacher")
+        return LifelongLaCAMConfig(**self.expert_options)
 
     @property
     def instances_per_map(self) -> int:
@@ -143,13 +174,23 @@ class DatasetPreset:
 
     def describe(self) -> str:
         """What this recipe generates, in words, from its fields (the manifest's description)."""
-        scen = ", ".join(f"{k} x {n} agents" for n, k in self.scenarios)
+        if self.agent_densities:
+            scen = ", ".join(f"{k} x {100 * f:g}% of the free cells as agents" for f, k in self.agent_densities)
+        else:
+            scen = ", ".join(f"{k} x {n} agents" for n, k in self.scenarios)
         if self.map_kind == "files":
             maps = f"{self.num_maps} given map{'s' if self.num_maps != 1 else ''}"
             if self.num_maps <= 4:
                 maps += f" ({', '.join(self.map_names)})"
         else:
-            maps = f"{self.num_maps} {self.map_kind} maps {self.height}x{self.width}"
+            kinds = "/".join(k for k, _ in self.map_mix) if self.map_kind == "mix" else self.map_kind
+            lo, hi = self.size_range if self.size_range is not None else (None, None)
+            size = f"{lo}-{hi} cells a side" if lo is not None else f"{self.height}x{self.width}"
+            maps = f"{self.num_maps} {kinds} maps {size}"
+        if self.mode == "lifelong":
+            teacher = ", ".join(f"{k}={v}" for k, v in asdict(self.teacher()).items())
+            return (f"{maps}; per map {scen} lifelong episodes of {self.episode_steps} steps, every "
+                    f"{self.label_stride}. state labelled by lacam-lifelong ({teacher})")
         budget = []
         if self.node_limit is not None:
             budget.append(f"{self.node_limit} nodes")
@@ -165,6 +206,7 @@ SoC / lower bound: docs/training.md, "Teacher budget")."""
 MIX_KINDS = ("maze", "random", "warehouse", "rooms", "city")
 """Map generators a ``map_kind="mix"`` preset can draw from (`railgun_policy.data.generate.map_for`)."""
 MAP_KINDS = ("maze", "random", "mix", "files")
+MODES = ("mapf", "lifelong")
 
 PRESETS: dict[str, DatasetPreset] = {
     "paper": DatasetPreset(
@@ -198,6 +240,35 @@ PRESETS: dict[str, DatasetPreset] = {
         time_limit=300.0,
         description="1,000 maps 16-64 cells a side: mazes, random, warehouse-like, rooms and city-like; 2-20% of the "
                     f"free cells as agents (at most 256); LaCAM* with {TEACHER_TURNS} refinement turns per instance",
+    ),
+    "lifelong": DatasetPreset(
+        name="lifelong",
+        mode="lifelong",
+        map_kind="mix",
+        map_mix=(("warehouse", 2.0), ("random", 1.0), ("maze", 1.0)),
+        size_range=(17, 48),
+        num_maps=400,
+        agent_densities=((0.03, 1), (0.08, 1), (0.13, 1), (0.18, 1)),
+        max_agents=192,
+        episode_steps=256,
+        label_stride=2,
+        expert_options={"replan_time_limit": 10.0},
+        description="400 maps 17-48 cells a side (warehouse-like with goals beside the shelves, random, mazes), "
+                    "3-18% of the free cells as agents (at most 192); lifelong episodes of 256 steps driven by "
+                    "lacam-lifelong (its defaults, a 10 s safety net per re-plan), every 2nd state labelled",
+    ),
+    "tiny-lifelong": DatasetPreset(
+        name="tiny-lifelong",
+        mode="lifelong",
+        map_kind="mix",
+        map_mix=(("warehouse", 1.0), ("random", 1.0), ("maze", 1.0)),
+        size_range=(10, 14),
+        num_maps=3,
+        agent_densities=((0.1, 1),),
+        episode_steps=16,
+        expert_options={"replan_every": 4, "replan_node_limit": 300, "replan_refine_turns": 0},
+        description="for tests: 3 mixed maps 10-14 cells a side, 10% of the free cells as agents, 16-step "
+                    "lifelong episodes",
     ),
     "tiny-mix": DatasetPreset(
         name="tiny-mix",

@@ -12,7 +12,8 @@ Arrays of a shard (``I`` instances, ``sum N`` agents over instances, ``sum T*N``
 ``obstacles``     ``np.packbits`` of the ``(H*W)`` obstacle mask
 ``num_agents``    ``(I,)`` int32
 ``horizon``       ``(I,)`` int32, number of timesteps of the solution (0 for failures)
-``status``        ``(I,)`` int8, 1 solved, 0 not solved (failures are kept, not dropped)
+``status``        ``(I,)`` int8, 1 solved, 0 not solved (failures are kept, not dropped), 2 a partial expert
+                  trajectory: the expert's actions from a state, not to the goals (lifelong labels)
 ``soc``           ``(I,)`` int32, sum of costs of the stored solution (-1 for failures)
 ``lower_bound``   ``(I,)`` int32, sum of start-goal distances
 ``solve_time``    ``(I,)`` float32 seconds
@@ -40,7 +41,8 @@ class ShardError(ValueError):
 
 @dataclass
 class Trajectory:
-    """One expert solution: ``actions`` ``(T, N)`` uint8; ``positions()`` rebuilds ``(T+1, N, 2)``."""
+    """One expert solution: ``actions`` ``(T, N)`` uint8; ``positions()`` rebuilds ``(T+1, N, 2)``.
+    ``partial``: the expert's first actions from a state (a lifelong label), which need not end on the goals."""
 
     starts: np.ndarray
     goals: np.ndarray
@@ -50,6 +52,7 @@ class Trajectory:
     lower_bound: int
     solve_time: float
     seed: int
+    partial: bool = False
 
     @property
     def num_agents(self) -> int:
@@ -87,7 +90,7 @@ class Shard:
             "obstacles": np.packbits(self.grid.obstacles.ravel()),
             "num_agents": np.array([t.num_agents for t in trajs], dtype=np.int32),
             "horizon": np.array([t.horizon for t in trajs], dtype=np.int32),
-            "status": np.array([t.solved for t in trajs], dtype=np.int8),
+            "status": np.array([2 if t.partial else int(t.solved) for t in trajs], dtype=np.int8),
             "soc": np.array([t.soc for t in trajs], dtype=np.int32),
             "lower_bound": np.array([t.lower_bound for t in trajs], dtype=np.int32),
             "solve_time": np.array([t.solve_time for t in trajs], dtype=np.float32),
@@ -148,8 +151,8 @@ class Shard:
                 raise bad(f"{n.size} instances in 'num_agents', {data[key].shape[0]} in {key!r}")
         if (n < 1).any() or (horizon < 0).any():
             raise bad("agent counts below 1 or negative horizons")
-        if not np.isin(data["status"], (0, 1)).all():
-            raise bad("status values other than 0 and 1")
+        if not np.isin(data["status"], (0, 1, 2)).all():
+            raise bad("status values other than 0, 1 and 2")
         if data["starts"].shape[0] != n.sum() or data["goals"].shape[0] != n.sum():
             raise bad(f"{n.sum()} agents declared, {data['starts'].shape[0]} starts stored")
         if data["actions"].shape[0] != (n * horizon).sum():
@@ -166,6 +169,7 @@ class Shard:
                 goals=data["goals"][a:b].astype(np.int64),
                 actions=data["actions"][act_off[i]:act_off[i + 1]].reshape(horizon[i], n[i]),
                 solved=bool(data["status"][i]),
+                partial=bool(data["status"][i] == 2),
                 soc=int(data["soc"][i]),
                 lower_bound=int(data["lower_bound"][i]),
                 solve_time=float(data["solve_time"][i]),
@@ -191,7 +195,7 @@ _MAX_SIDE = 1 << 16  # cells are stored as uint16
 
 def _path_problem(grid: Grid, traj: Trajectory) -> str | None:
     """What is wrong with a stored trajectory's cells, or None: starts and goals must be free cells of the
-    map, every rebuilt position too, and a solved trajectory must end on its goals."""
+    map, every rebuilt position too, and a solved (not partial) trajectory must end on its goals."""
     if traj.starts.shape[1:] != (2,) or traj.goals.shape != traj.starts.shape:
         return "starts or goals are not (row, col) pairs"
     for what, cells in (("start", traj.starts), ("goal", traj.goals)):
@@ -205,7 +209,7 @@ def _path_problem(grid: Grid, traj: Trajectory) -> str | None:
         if not free.all():
             t, j = (int(v) for v in np.argwhere(~free)[0])
             return f"agent {j}'s path leaves the free cells at step {t} ({pos[t, j].tolist()})"
-        if traj.solved and not np.array_equal(pos[-1], traj.goals):
+        if traj.solved and not traj.partial and not np.array_equal(pos[-1], traj.goals):
             j = int(np.flatnonzero((pos[-1] != traj.goals).any(axis=1))[0])
             return f"solved, but agent {j} ends at {pos[-1, j].tolist()}, not its goal {traj.goals[j].tolist()}"
     return None

@@ -1,0 +1,121 @@
+"""Lifelong expert labels: the lifelong teacher's next joint action at the states of lifelong episodes.
+
+A lifelong preset (``DatasetPreset(mode="lifelong")``) turns every scenario of a map into one episode under
+POGEMA's lifelong rule (``on_target="restart"``, soft collisions): starts as ``railgun data generate`` draws
+them, goal streams as POGEMA's (each next goal uniform over the agent's connected component; on warehouse-like
+maps over the cells beside the shelves, `railgun_env.generators.shelf_side_cells`). The teacher
+``lacam-lifelong`` (`railgun_policy.planners.lifelong.LifelongLaCAM`) drives the episode, and every
+``label_stride``-th state is stored with the teacher's joint action there.
+
+Storage is the ordinary shard format (`railgun_policy.data.shards`), one trajectory per labelled state:
+``starts`` are the agents' positions, ``goals`` their current goals (lifelong goals may be shared),
+``actions`` the teacher's joint action ``(1, N)`` (status 2, partial); ``soc`` is the number of goals reached by that step,
+``lower_bound`` the state's summed distance to the goals, ``solve_time`` the teacher's time for the step and
+``seed`` the scenario's seed. So `railgun_policy.data.dataset.ExpertDataset` trains on it unchanged (one
+sample per state). Each map's episodes (throughput, steps, the teacher's re-plan counts) are written to
+``map-NNNNN.json`` before its shard (`railgun_policy.data.generate.episodes_file`), and the manifest's ``teacher_throughput`` sums them per agent count.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from railgun_env import Instance, Simulator
+from railgun_env.generators import sample_starts_goals, shelf_side_cells
+from railgun_env.grid import Grid
+from railgun_env.simulator import generate_goal_sequences
+
+from .presets import DatasetPreset
+from .shards import Trajectory
+
+
+def goal_pool(grid: Grid, kind: str) -> np.ndarray | None:
+    """``(K, 2)`` cells lifelong goals are drawn from on a map of generator ``kind``: the cells beside the
+    shelves of a warehouse-like map (None where it has none), else None (the agent's component)."""
+    if kind != "warehouse":
+        return None
+    cells = np.argwhere(shelf_side_cells(grid.obstacles))
+    return cells if len(cells) else None
+
+
+def lifelong_instance(grid: Grid, kind: str, num_agents: int, seed: int, steps: int) -> Instance:
+    """A lifelong instance: distinct starts in the largest component, ``steps + 1`` goals per agent.
+
+    On a map with a goal pool (`goal_pool`) the goals are drawn from the pool cells of the starts' component,
+    with repetition across agents (as POGEMA's warehouse), none on the agent's own start; elsewhere the first
+    goals are `sample_starts_goals`'s and the later ones uniform over the component.
+    """
+    rng = np.random.default_rng(seed)
+    starts, goals = sample_starts_goals(grid, num_agents, rng)
+    pool = goal_pool(grid, kind)
+    if pool is not None:
+        labels = grid.components()
+        pool = pool[labels[pool[:, 0], pool[:, 1]] == labels[starts[0, 0], starts[0, 1]]]
+    if pool is not None and len(pool) >= 2:
+        for i in range(num_agents):
+            while True:
+                goals[i] = pool[rng.integers(len(pool))]
+                if (goals[i] != starts[i]).any():
+                    break
+    else:
+        pool = None
+    inst = Instance(grid, starts, goals, name=grid.name, seed=seed, max_episode_steps=steps)
+    inst.goal_sequences = generate_goal_sequences(inst, steps + 1, seed, cells=pool)
+    return inst
+
+
+def teacher_episode(instance: Instance, preset: DatasetPreset, seed: int) -> tuple[list[Trajectory], dict]:
+    """Run the teacher on ``instance`` for the preset's ``episode_steps``; returns the labelled states (every
+    ``label_stride``-th, from step 0) and the episode's statistics."""
+    from railgun_policy.planners.lifelong import LifelongLaCAM
+
+    teacher = LifelongLaCAM(**asdict(preset.teacher()), seed=seed)
+    sim = Simulator(instance, collision_system="soft", on_target="restart", max_episode_steps=preset.episode_steps)
+    store = instance.distances
+    trajs: list[Trajectory] = []
+    t0 = time.perf_counter()
+    while not sim.done:
+        pos, goals = sim.positions.copy(), sim.goals.copy()
+        before = sim.arrivals
+        t_step = time.perf_counter()
+        actions = np.asarray(teacher.act(sim), dtype=np.int64)
+        spent = time.perf_counter() - t_step
+        label = sim.t % preset.label_stride == 0
+        sim.step(actions)
+        if label:
+            lower = int(store.distances(goals, pos).sum())
+            trajs.append(Trajectory(pos, goals, actions.astype(np.uint8)[None], True, int(sim.arrivals - before), lower,
+                                    float(spent), int(seed), partial=True))
+    stats = {"num_agents": instance.num_agents, "seed": int(seed), "steps": int(sim.t),
+             "throughput": float(sim.metrics()["avg_throughput"]), "labelled": len(trajs),
+             "seconds": time.perf_counter() - t0, **{k: int(v) for k, v in teacher.stats.items()}}
+    return trajs, stats
+
+
+def lifelong_episodes(preset: DatasetPreset, grid: Grid, kind: str,
+                      scenarios: list[tuple[int, int]]) -> tuple[list[Trajectory], list[dict]]:
+    """The labelled states of every scenario ``(num_agents, seed)`` of one map of generator ``kind``, in
+    order, and each episode's statistics."""
+    trajs: list[Trajectory] = []
+    episodes = []
+    for agents, inst_seed in scenarios:
+        inst = lifelong_instance(grid, kind, agents, inst_seed, preset.episode_steps)
+        labelled, stats = teacher_episode(inst, preset, inst_seed)
+        trajs += labelled
+        episodes.append({"kind": kind, **stats})
+    return trajs, episodes
+
+
+def teacher_throughput(stats_files: list[Path]) -> dict:
+    """Mean teacher throughput per map kind over the maps' episode statistics files (those that exist)."""
+    per: dict[str, list[float]] = {}
+    for path in stats_files:
+        if path.exists():
+            for ep in json.loads(path.read_text())["episodes"]:
+                per.setdefault(ep["kind"], []).append(ep["throughput"])
+    return {kind: {"episodes": len(v), "mean": float(np.mean(v))} for kind, v in sorted(per.items())}

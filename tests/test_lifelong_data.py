@@ -1,0 +1,149 @@
+"""Lifelong expert labels (`railgun_policy.data.lifelong`): goal pools, instances, the teacher's episodes and
+their storage, checked against hand-worked cells, the simulator's own rules and POGEMA's warehouse zones."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from railgun_env import Simulator, load_map
+from railgun_env.generators import maze_grid, warehouse_grid, warehouse_zones
+from railgun_env.grid import MOVES
+from railgun_policy.data import Shard, ShardError, generate_dataset, get_preset
+from railgun_policy.data.dataset import ExpertDataset
+from railgun_policy.data.generate import episodes_file, shard_name
+from railgun_policy.data.lifelong import goal_pool, lifelong_instance, teacher_episode
+from railgun_policy.data.shards import Trajectory
+
+
+def test_goal_pool_of_a_hand_drawn_warehouse_is_the_cells_beside_the_shelves():
+    grid = load_map([".....", ".###.", ".....", ".....", ".##..", "....."])
+    expected = {(0, 1), (0, 2), (0, 3), (2, 1), (2, 2), (2, 3), (3, 1), (3, 2), (5, 1), (5, 2)}
+    assert {tuple(c) for c in goal_pool(grid, "warehouse").tolist()} == expected
+    assert goal_pool(grid, "maze") is None
+
+
+def test_goal_pool_equals_pogemas_warehouse_goal_zone():
+    grid = warehouse_grid()
+    _, zone = warehouse_zones()
+    assert {tuple(c) for c in goal_pool(grid, "warehouse").tolist()} == {tuple(c) for c in np.argwhere(zone).tolist()}
+
+
+def test_lifelong_instance_goals_come_from_the_pool_and_never_sit_on_the_start():
+    grid = warehouse_grid(shelf_rows=3, shelves_per_row=2, shelf_length=4, aisle_rows=2, side_width=2)
+    pool = {tuple(c) for c in goal_pool(grid, "warehouse").tolist()}
+    inst = lifelong_instance(grid, "warehouse", 30, seed=5, steps=40)
+    assert len({tuple(s) for s in inst.starts.tolist()}) == 30
+    assert all(len(seq) == 41 for seq in inst.goal_sequences)
+    for i, seq in enumerate(inst.goal_sequences):
+        assert {tuple(c) for c in seq.tolist()} <= pool
+        assert tuple(seq[0]) != tuple(inst.starts[i])
+        assert (np.abs(np.diff(seq, axis=0)).sum(axis=1) > 0).all()  # a next goal differs from the last one
+    maze = maze_grid(15, 15, seed=1)
+    inst = lifelong_instance(maze, "maze", 12, seed=2, steps=20)
+    labels = maze.components()
+    comp = labels[inst.starts[0, 0], inst.starts[0, 1]]
+    assert all((labels[seq[:, 0], seq[:, 1]] == comp).all() for seq in inst.goal_sequences)
+
+
+def test_teacher_episode_labels_replay_to_the_episode_under_strict_rules():
+    preset = get_preset("tiny-lifelong", episode_steps=24, label_stride=1)
+    grid = warehouse_grid(shelf_rows=3, shelves_per_row=2, shelf_length=4, aisle_rows=2, side_width=2)
+    inst = lifelong_instance(grid, "warehouse", 12, seed=3, steps=24)
+    trajs, stats = teacher_episode(inst, preset, seed=3)
+    assert len(trajs) == 24 == stats["steps"] == stats["labelled"]
+    # the stored states and actions are one episode: replaying the actions under the strict rule (any
+    # conflict raises) gives every next stored state and the same goals and arrivals
+    sim = Simulator(inst, collision_system="strict", on_target="restart", max_episode_steps=24)
+    for t, traj in enumerate(trajs):
+        assert traj.partial and traj.horizon == 1
+        np.testing.assert_array_equal(traj.starts, sim.positions)
+        np.testing.assert_array_equal(traj.goals, sim.goals)
+        before = sim.arrivals
+        sim.step(traj.actions[0].astype(np.int64))
+        assert traj.soc == sim.arrivals - before
+        np.testing.assert_array_equal(traj.positions()[1], sim.positions)
+    assert sim.metrics()["avg_throughput"] == pytest.approx(stats["throughput"])
+    assert stats["throughput"] > 0
+
+
+def test_label_stride_keeps_every_kth_state():
+    preset = get_preset("tiny-lifelong", episode_steps=12, label_stride=3)
+    grid = maze_grid(11, 11, seed=4)
+    trajs, stats = teacher_episode(lifelong_instance(grid, "maze", 6, seed=1, steps=12), preset, seed=1)
+    full, _ = teacher_episode(lifelong_instance(grid, "maze", 6, seed=1, steps=12),
+                              get_preset("tiny-lifelong", episode_steps=12), seed=1)
+    assert len(trajs) == 4 == stats["labelled"]
+    for k, traj in enumerate(trajs):
+        np.testing.assert_array_equal(traj.starts, full[3 * k].starts)
+        np.testing.assert_array_equal(traj.actions, full[3 * k].actions)
+
+
+def test_lifelong_dataset_end_to_end_and_resumable(tmp_path):
+    preset = get_preset("tiny-lifelong")
+    out = tmp_path / "ll"
+    manifest = generate_dataset(preset, out, workers=1, progress=False)
+    assert manifest["expert"]["algo"] == "lacam-lifelong"
+    steps = preset.episode_steps // preset.label_stride
+    assert manifest["totals"]["samples"] == preset.num_maps * preset.instances_per_map * steps
+    episodes = [ep for m in range(preset.num_maps)
+                for ep in json.loads(episodes_file(out, m).read_text())["episodes"]]
+    by_kind: dict = {}
+    for ep in episodes:
+        by_kind.setdefault(ep["kind"], []).append(ep["throughput"])
+    assert manifest["teacher_throughput"] == {k: {"episodes": len(v), "mean": pytest.approx(np.mean(v))}
+                                              for k, v in by_kind.items()}
+    ds = ExpertDataset(out, split="all")
+    assert len(ds) == manifest["totals"]["samples"]
+    feats, target, mask = ds[0]
+    first = Shard.load(out / shard_name(0)).trajectories[0]
+    assert int(mask.sum()) == first.num_agents
+    assert target[first.starts[:, 0], first.starts[:, 1]].tolist() == first.actions[0].tolist()
+    # a removed shard is made again, identical (the teacher's budget ends by nodes: deterministic)
+    path = out / shard_name(1)
+    before = Shard.load(path)
+    path.unlink()
+    generate_dataset(preset, out, workers=1, progress=False)
+    after = Shard.load(path)
+    assert [t.seed for t in after.trajectories] == [t.seed for t in before.trajectories]
+    for a, b in zip(after.trajectories, before.trajectories):
+        np.testing.assert_array_equal(a.starts, b.starts)
+        np.testing.assert_array_equal(a.actions, b.actions)
+
+
+def test_partial_trajectories_need_not_end_on_their_goals_but_solved_ones_must(tmp_path):
+    grid = load_map(["....", "...."])
+    starts, goals = np.array([[0, 0]]), np.array([[1, 3]])
+    right = np.array([[4]], dtype=np.uint8)  # one step right: (0, 1), not the goal
+    Shard(grid, [Trajectory(starts, goals, right, True, 0, 4, 0.0, 1, partial=True)]).save(tmp_path / "a.npz")
+    loaded = Shard.load(tmp_path / "a.npz").trajectories[0]
+    assert loaded.partial and loaded.solved
+    assert (loaded.positions()[1] == np.array([0, 0]) + MOVES[4]).all()
+    Shard(grid, [Trajectory(starts, goals, right, True, 0, 4, 0.0, 1)]).save(tmp_path / "b.npz")
+    with pytest.raises(ShardError, match="not its goal"):
+        Shard.load(tmp_path / "b.npz")
+
+
+@pytest.mark.parametrize("options, problem", [({"replan_evry": 4}, "replan_evry"), ({"replan_every": 0}, "replan_every")])
+def test_lifelong_preset_refuses_unknown_or_bad_teacher_options(options, problem):
+    with pytest.raises(ValueError, match=problem):
+        get_preset("tiny-lifelong", expert_options=options)
+    with pytest.raises(ValueError, match="mode"):
+        get_preset("tiny-lifelong", mode="lifelng")
+
+
+def test_training_on_lifelong_labels_logs_a_lifelong_throughput_check(tmp_path):
+    """`railgun train` on a lifelong dataset also rolls the policy out in lifelong episodes of held-out maps;
+    an untrained U-Net under the shield (PIBT's distance order) reaches goals, so the throughput is positive and
+    at most one goal per agent per step."""
+    from railgun_policy.train import TrainConfig, train
+
+    data = tmp_path / "ll"
+    generate_dataset(get_preset("tiny-lifelong"), data, workers=1, progress=False)
+    cfg = TrainConfig(data=str(data), out=str(tmp_path / "run"), preset="tiny", epochs=1, batch_size=8, workers=0,
+                      rollout_instances=2, rollout_agents=4, val_fraction=0.34, max_steps_per_epoch=2)
+    row = train(cfg, progress=False)
+    assert 0.0 < row["rollout_throughput"] <= 4.0
+    assert "rollout_CSR" in row and "rollout_CSR_unshielded" in row
