@@ -147,3 +147,67 @@ def test_training_on_lifelong_labels_logs_a_lifelong_throughput_check(tmp_path):
     row = train(cfg, progress=False)
     assert 0.0 < row["rollout_throughput"] <= 4.0
     assert "rollout_CSR" in row and "rollout_CSR_unshielded" in row
+
+
+def test_first_action_of_a_fresh_plan_in_a_hand_worked_corridor():
+    """A 1x6 corridor, agent 0 at column 0 heading for column 5, agent 1 at column 2 heading for column 4: the
+    teacher's plan from this state moves both right at once (following is allowed)."""
+    from railgun_env import Instance
+    from railgun_policy.planners.lifelong import LifelongLaCAM
+
+    grid = load_map(["......"])
+    inst = Instance(grid, [[0, 0], [0, 2]], [[0, 5], [0, 4]], goal_sequences=[[[0, 5], [0, 0]], [[0, 4], [0, 1]]])
+    sim = Simulator(inst, on_target="restart", max_episode_steps=8)
+    teacher = LifelongLaCAM(replan_node_limit=500, replan_refine_turns=2)
+    assert teacher.first_action(sim, np.array([3, 0])).tolist() == [4, 4]
+    with pytest.raises(ValueError, match="shape"):
+        teacher.first_action(sim, np.array([1, 2, 3]))
+
+
+def test_lifelong_dagger_round_labels_the_policys_own_states(tmp_path):
+    """A lifelong round: the stored states are states of the policy's episodes (replayed here), the labels are
+    conflict-free joint moves from them, and the round joins training as extra data."""
+    import torch
+
+    from railgun_env.simulator import find_conflict
+    from railgun_policy.data.dagger import DaggerConfig, lifelong_rollout, run_dagger
+    from railgun_policy.data.generate import map_for, map_kind_of
+    from railgun_policy.features import get_feature_set
+    from railgun_policy.policy import RailgunPolicy
+    from railgun_policy.unet import UNet, UNetConfig
+
+    data = tmp_path / "ll"
+    preset = get_preset("tiny-lifelong")
+    generate_dataset(preset, data, workers=1, progress=False)
+    torch.manual_seed(0)
+    fs = get_feature_set(None)
+    model = UNet(UNetConfig.preset("tiny", in_channels=fs.num_channels, obstacle_channel=fs.obstacle_channel))
+    RailgunPolicy(model, fs.name, "cpu", meta={"preset": "tiny"}).save(tmp_path / "model")
+    out = tmp_path / "round"
+    cfg = DaggerConfig(data=str(data), out=str(out), model=str(tmp_path / "model"), episodes_per_map=2,
+                       states_per_episode=3, max_steps=12, val_fraction=0.34)
+    manifest = run_dagger(cfg, progress=False)
+    assert manifest["rollouts"]["shielded"]["throughput"] > 0
+    policy = RailgunPolicy.from_pretrained(str(tmp_path / "model"))
+    for m in manifest["map_indices"]:
+        shard = Shard.load(out / shard_name(m))
+        stats = json.loads((out / (shard_name(m)[:-4] + ".json")).read_text())
+        grid = map_for(preset, m, 0)
+        assert len(shard.trajectories) == sum(len(ep["states"]) for ep in stats["episodes"]) > 0
+        labels = iter(shard.trajectories)
+        for k, ep in enumerate(stats["episodes"]):
+            inst = lifelong_instance(grid, map_kind_of(preset, m, 0), ep["num_agents"],
+                                     _episode_seed(cfg, m, k), 12)
+            pos, goals, _ = lifelong_rollout(policy, inst, ep["shield"], _episode_seed(cfg, m, k), 12)
+            for t in ep["states"]:
+                traj = next(labels)
+                assert traj.partial
+                np.testing.assert_array_equal(traj.starts, pos[t])
+                np.testing.assert_array_equal(traj.goals, goals[t])
+                assert find_conflict(grid.obstacles, traj.starts, traj.actions[0]) is None
+    union = ExpertDataset(data, "train", val_fraction=0.34, extra_roots=[out])
+    assert len(union) == len(ExpertDataset(data, "train", val_fraction=0.34)) + manifest["totals"]["samples"]
+
+
+def _episode_seed(cfg, map_index: int, k: int) -> int:
+    return int(np.random.SeedSequence([cfg.seed, cfg.round, map_index, k]).generate_state(1)[0])

@@ -9,6 +9,10 @@ with probability proportional to 1 + score, so mostly where the policy goes wron
 LaCAM* (the source preset's budget) re-solves and the expert's plan from that state to the goals is stored
 as a trajectory, in the ordinary shard format (`railgun_policy.data.shards`).
 
+From a lifelong dataset (``railgun data generate --preset lifelong``) a round runs lifelong episodes instead
+(`lifelong_dagger_shard`): states are drawn by stalls and oscillations, and each gets the lifelong teacher's
+first joint action from a fresh plan at that state (a one-step, partial trajectory).
+
 The output folder is a dataset that `ExpertDataset` reads beside its source (``extra_roots``, ``railgun
 train --extra-data``). Like ``railgun data generate`` a round is resumable (one shard per map, written
 atomically; shards on disk are skipped) and ``settings.json`` records the round, the model (path and
@@ -71,13 +75,13 @@ class DaggerConfig:
 def trouble_scores(positions: np.ndarray, goals: np.ndarray, dist_to_go: np.ndarray, expert_to_go: np.ndarray) -> np.ndarray:
     """``(T,)`` trouble score of the states ``0..T-1`` of a rollout ``positions`` ``(T+1, N, 2)``.
 
-    Score of state t: agents off their goals at t that stand still over t-1 -> t -> t+1 or oscillate
+    ``goals``: ``(N, 2)``, or ``(T+1, N, 2)`` the goals at each step (lifelong). Score of state t: agents off their goals at t that stand still over t-1 -> t -> t+1 or oscillate
     (cell at t+1 equals cell at t-1, and differs from the cell at t), plus the growth over t -> t+1 of the lag
     ``dist_to_go - expert_to_go`` (``(T+1,)`` summed distance-to-go of the policy and of the expert's plan at
     each step).
     """
     T = positions.shape[0] - 1
-    off = (positions != goals[None]).any(axis=2)  # (T+1, N)
+    off = (positions != (goals if goals.ndim == 3 else goals[None])).any(axis=2)  # (T+1, N)
     score = np.zeros(T, dtype=np.float64)
     if T >= 1:
         prev = np.concatenate([positions[:1], positions[:-2]])  # cell at t-1 (t=0: itself)
@@ -125,10 +129,89 @@ def rollout(policy, instance: Instance, shield: bool, seed: int, max_steps: int)
     return np.stack(hist).astype(np.int64)
 
 
+def lifelong_rollout(policy, instance: Instance, shield: bool, seed: int, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One lifelong episode of ``policy`` under POGEMA's soft collisions: positions ``(T+1, N, 2)``, the
+    goals at each step ``(T+1, N, 2)`` and the joint actions ``(T, N)``."""
+    episode = policy.episode(shield=True if shield else None, seed=seed)
+    sim = Simulator(instance, collision_system="soft", on_target="restart", max_episode_steps=steps)
+    pos, goals, acts = [sim.positions.copy()], [sim.goals.copy()], []
+    while not sim.done:
+        a = np.asarray(episode.act(sim), dtype=np.int64)
+        sim.step(a)
+        acts.append(a)
+        pos.append(sim.positions.copy())
+        goals.append(sim.goals.copy())
+    return np.stack(pos).astype(np.int64), np.stack(goals).astype(np.int64), np.stack(acts)
+
+
+def steps_since_goal(goals: np.ndarray) -> np.ndarray:
+    """``(T+1, N)``: at each step of goals ``(T+1, N, 2)``, the steps since each agent's goal last changed
+    (0 at the start and on the step a new goal appears), the lifelong teacher's priority counter."""
+    out = np.zeros(goals.shape[:2], dtype=np.int64)
+    for t in range(1, len(goals)):
+        changed = (goals[t] != goals[t - 1]).any(axis=1)
+        out[t] = np.where(changed, 0, out[t - 1] + 1)
+    return out
+
+
+def lifelong_dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed: int, map_index: int, policy) -> dict:
+    """The lifelong round of one map: the policy's lifelong episodes (alternately shielded and unshielded);
+    at the states drawn by trouble (stalls, oscillations), the lifelong teacher's first joint action from a fresh
+    plan there (`railgun_policy.planners.lifelong.LifelongLaCAM.first_action`, priorities from the steps since
+    each agent's last goal), stored as partial one-step trajectories; returns the rollout statistics."""
+    from dataclasses import asdict as _asdict
+
+    from railgun_policy.planners.lifelong import LifelongLaCAM
+
+    from .generate import map_kind_of
+    from .lifelong import lifelong_instance
+
+    grid = map_for(preset, map_index, source_seed)
+    kind = map_kind_of(preset, map_index, source_seed)
+    counts = [a for a, _ in scenario_seeds(preset, map_index, source_seed, grid)]
+    rng = np.random.default_rng([cfg.seed, cfg.round, map_index])
+    trajs: list[Trajectory] = []
+    episodes = []
+    for k in range(cfg.episodes_per_map):
+        n = int(counts[int(rng.integers(len(counts)))])
+        inst_seed = int(np.random.SeedSequence([cfg.seed, cfg.round, map_index, k]).generate_state(1)[0])
+        steps = min(cfg.max_steps, preset.episode_steps)
+        inst = lifelong_instance(grid, kind, n, inst_seed, steps)
+        shield = k % 2 == 0
+        pos, goals, acts = lifelong_rollout(policy, inst, shield, inst_seed, steps)
+        zero = np.zeros(len(pos))
+        score = trouble_scores(pos, goals, zero, zero)
+        chosen = choose_states(score, cfg.states_per_episode, rng)
+        since = steps_since_goal(goals)
+        teacher = LifelongLaCAM(**_asdict(preset.teacher()), seed=inst_seed)
+        replay = Simulator(inst, collision_system="soft", on_target="restart", max_episode_steps=steps)
+        for t in range(int(chosen.max()) + 1 if len(chosen) else 0):
+            if t in chosen:
+                label = teacher.first_action(replay, since[t])
+                lower = int(inst.distances.distances(goals[t], pos[t]).sum())
+                trajs.append(Trajectory(pos[t].copy(), goals[t].copy(), label.astype(np.uint8)[None], True, 0, lower, 0.0,
+                                        inst_seed + t, partial=True))
+            replay.step(acts[t])
+        throughput = float(np.sum((pos[1:] == goals[:-1]).all(axis=2))) / steps
+        episodes.append({"num_agents": n, "shield": shield, "solved": None, "throughput": throughput,
+                         "steps": int(len(pos) - 1), "states": chosen.tolist(), "trouble": float(score.sum())})
+    return _write_round_shard(cfg, grid, map_index, trajs, episodes)
+
+
+def _write_round_shard(cfg: DaggerConfig, grid, map_index: int, trajs: list[Trajectory], episodes: list[dict]) -> dict:
+    out = Path(cfg.out)
+    stats = {"map_index": map_index, "episodes": episodes}
+    atomic_write_text(out / (shard_name(map_index)[:-4] + ".json"), json.dumps(stats) + "\n")
+    Shard(grid, trajs).save(out / shard_name(map_index))  # the shard last: its presence marks the map done
+    return stats
+
+
 def dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed: int, map_index: int, policy) -> dict:
     """Roll out, choose states, re-solve and write the shard of one map; returns its rollout statistics."""
     from railgun_policy.planners import actions_from_moves, pogema_costs, validate_solution
 
+    if preset.mode == "lifelong":
+        return lifelong_dagger_shard(cfg, preset, source_seed, map_index, policy)
     grid = map_for(preset, map_index, source_seed)
     counts = [a for a, _ in scenario_seeds(preset, map_index, source_seed, grid)]
     rng = np.random.default_rng([cfg.seed, cfg.round, map_index])
@@ -168,11 +251,7 @@ def dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed: int, map
                                         float(sol.runtime), inst_seed + t))
         episodes.append({"num_agents": n, "shield": shield, "solved": solved, "steps": int(len(pos) - 1),
                          "states": chosen.tolist(), "trouble": float(score.sum())})
-    out = Path(cfg.out)
-    stats = {"map_index": map_index, "episodes": episodes}
-    atomic_write_text(out / (shard_name(map_index)[:-4] + ".json"), json.dumps(stats) + "\n")
-    Shard(grid, trajs).save(out / shard_name(map_index))  # the shard last: its presence marks the map done
-    return stats
+    return _write_round_shard(cfg, grid, map_index, trajs, episodes)
 
 
 def _file_digest(path: Path) -> str | None:
@@ -238,9 +317,16 @@ def write_dagger_manifest(out: Path, settings: dict, maps: list[int], elapsed: f
         for ep in stats["episodes"]:
             r = rollouts["shielded" if ep["shield"] else "unshielded"]
             r["episodes"] += 1
-            r["solved"] += int(ep["solved"])
+            if "throughput" in ep:  # a lifelong round
+                r["throughput"] = r.get("throughput", 0.0) + ep["throughput"]
+            else:
+                r["solved"] += int(ep["solved"])
     for r in rollouts.values():
-        r["CSR"] = r["solved"] / r["episodes"] if r["episodes"] else None
+        if "throughput" in r:
+            r["throughput"] /= r["episodes"]
+            r["CSR"] = None
+        else:
+            r["CSR"] = r["solved"] / r["episodes"] if r["episodes"] else None
     manifest = {**settings, "shards": [shard_name(m) for m in maps], "map_indices": maps, "totals": totals,
                 "rollouts": rollouts}
     if elapsed is not None:
@@ -274,6 +360,7 @@ def main(args) -> int:
     cfg = DaggerConfig(**{k: v for k, v in vars(args).items() if k in fields})
     manifest = run_dagger(cfg, device=args.device)
     t, r = manifest["totals"], manifest["rollouts"]
+    what = "throughput" if "throughput" in r["shielded"] else "CSR"
     print(f"{cfg.out}: round {cfg.round}, {t['solved']}/{t['instances']} states labelled, {t['samples']} samples; "
-          f"rollout CSR shielded {r['shielded']['CSR']}, unshielded {r['unshielded']['CSR']}")
+          f"rollout {what} shielded {r['shielded'].get(what)}, unshielded {r['unshielded'].get(what)}")
     return 0

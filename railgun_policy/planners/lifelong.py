@@ -147,6 +147,22 @@ class LifelongLaCAM:
         self.stats["released_steps"] += 1
         return actions
 
+    def first_action(self, sim, steps_since_goal: np.ndarray | None = None) -> np.ndarray:
+        """The teacher's joint action ``(N,)`` at a state it did not reach itself (a label for a state another
+        policy visited): a fresh plan from ``sim``'s state, its root priorities from ``steps_since_goal``
+        ``(N,)`` (the steps since each agent's last goal; None: all 0), and the plan's first step; PIBT's
+        step when the budget finds no plan. Starts a new teacher episode (`reset`)."""
+        self.reset()
+        n = sim.num_agents
+        since = np.zeros(n, dtype=np.int64) if steps_since_goal is None else np.asarray(steps_since_goal, dtype=np.int64)
+        if since.shape != (n,):
+            raise ValueError(f"steps_since_goal must have shape ({n},), got {since.shape}")
+        self._since_goal, self._goals_seen = since.copy(), np.asarray(sim.goal_cells).copy()
+        self._replan(sim)
+        if self._plan is None:
+            return self._fallback.act(sim)
+        return actions_from_moves(sim.positions, self._plan[0])
+
     def _released(self) -> np.ndarray:
         """``(N,)`` bool: agents handed a new goal since the last re-plan (with ``release_arrivals``): their
         last goal came fewer steps ago than the ``_next`` plan steps executed since it. Once released an agent
