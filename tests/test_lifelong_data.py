@@ -211,3 +211,18 @@ def test_lifelong_dagger_round_labels_the_policys_own_states(tmp_path):
 
 def _episode_seed(cfg, map_index: int, k: int) -> int:
     return int(np.random.SeedSequence([cfg.seed, cfg.round, map_index, k]).generate_state(1)[0])
+
+
+def test_held_out_instances_of_a_lifelong_preset_are_lifelong_and_unseen(tmp_path):
+    from railgun_env.instance import load_pogema_instances
+    from railgun_policy.data.generate import scenario_seeds, write_held_out
+
+    preset = get_preset("tiny-lifelong")
+    path = write_held_out(preset, tmp_path, seed=0, per_cell=2, steps=16)
+    insts = load_pogema_instances(path)
+    assert len(insts) == preset.num_maps * 2
+    train_seeds = {s for m in range(preset.num_maps) for _, s in scenario_seeds(preset, m, 0)}
+    for inst in insts:
+        assert inst.lifelong and inst.set_name == "held-out" and inst.max_episode_steps == 16
+        assert inst.seed not in train_seeds
+        assert all(len(seq) == 17 for seq in inst.goal_sequences)

@@ -489,18 +489,27 @@ HELD_OUT_FILE = "held-out.jsonl"
 def write_held_out(preset: DatasetPreset, out: Path, seed: int, per_cell: int, steps: int,
                    grids: dict[str, Grid] | None = None) -> Path:
     """``out/held-out.jsonl``: ``per_cell`` instances per (map, agent count) drawn from a seed stream that the
-    training scenarios never use (POGEMA-style lines carrying their map, set ``held-out``)."""
+    training scenarios never use (POGEMA-style lines carrying their map, set ``held-out``); a lifelong preset's
+    carry their goal sequences (``railgun eval --mode lmapf``)."""
     from railgun_env import write_pogema_instances
 
     instances = []
     for m in range(preset.num_maps):
         grid = grids[preset.map_names[m]] if grids is not None and preset.map_kind == "files" else map_for(preset, m, seed, out)
-        for agents, _ in preset.scenarios:
+        counts = sorted({agents for agents, _ in scenario_seeds(preset, m, seed, grid)})
+        for agents in counts:
             for k in range(per_cell):
                 inst_seed = int(np.random.SeedSequence([seed, m, agents, k, 1]).generate_state(1)[0])
-                starts, goals = sample_starts_goals(grid, agents, np.random.default_rng(inst_seed))
-                instances.append(Instance(grid, starts, goals, name=grid.name, seed=inst_seed, max_episode_steps=steps,
-                                          set_name="held-out"))
+                if preset.mode == "lifelong":
+                    from .lifelong import lifelong_instance
+
+                    inst = lifelong_instance(grid, map_kind_of(preset, m, seed), agents, inst_seed, steps)
+                    inst.set_name = "held-out"
+                else:
+                    starts, goals = sample_starts_goals(grid, agents, np.random.default_rng(inst_seed))
+                    inst = Instance(grid, starts, goals, name=grid.name, seed=inst_seed, max_episode_steps=steps,
+                                    set_name="held-out")
+                instances.append(inst)
     path = out / HELD_OUT_FILE
     write_pogema_instances(instances, path, include_grid=True)
     return path
