@@ -134,10 +134,14 @@ class LifelongLaCAMConfig:
     release_arrivals: bool = setting(True,
         "lacam-lifelong: an agent that reaches its goal inside a window leaves the plan and heads for its next "
         "goal with PIBT around the planned moves until the next re-plan")
+    window_check: bool = setting(False,
+        "lacam-lifelong: at each re-plan also roll PIBT out for the window and execute whichever of the two "
+        "makes more summed progress toward the current goals in it")
 
     def __post_init__(self) -> None:
         _check_bool(self, "carry_priorities")
         _check_bool(self, "release_arrivals")
+        _check_bool(self, "window_check")
         _check_int(self, "replan_every", minimum=1)
         _check_int(self, "replan_node_limit", minimum=1)
         _check_int(self, "replan_refine_turns", minimum=0)

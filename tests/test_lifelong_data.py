@@ -226,3 +226,33 @@ def test_held_out_instances_of_a_lifelong_preset_are_lifelong_and_unseen(tmp_pat
         assert inst.lifelong and inst.set_name == "held-out" and inst.max_episode_steps == 16
         assert inst.seed not in train_seeds
         assert all(len(seq) == 17 for seq in inst.goal_sequences)
+
+
+def test_a_rival_policy_gives_the_labels_where_its_episode_reaches_more_goals(tmp_path):
+    """Best of two per scenario: the stored states replay (strict rules) to an episode whose goals reached are
+    the larger of the teacher's and the shielded rival's counts, and the source is recorded."""
+    preset = get_preset("tiny-lifelong", episode_steps=24, agent_densities=((0.1, 1), (0.2, 1)))
+    out = tmp_path / "ll"
+    manifest = generate_dataset(preset, out, workers=1, progress=False, rival="shipped")
+    assert manifest["rival"]["path"] == "shipped" and len(manifest["rival"]["sha256"]) == 64
+    sources = set()
+    for m in range(preset.num_maps):
+        shard = Shard.load(out / shard_name(m)).trajectories
+        episodes = json.loads(episodes_file(out, m).read_text())["episodes"]
+        for k, ep in enumerate(episodes):
+            states = shard[k * 24:(k + 1) * 24]
+            best = max(ep["throughput"], ep["rival_throughput"])
+            assert ep["labels"] == ("rival" if ep["rival_throughput"] > ep["throughput"] else "teacher")
+            sources.add(ep["labels"])
+            inst = lifelong_instance(Shard.load(out / shard_name(m)).grid, ep["kind"], ep["num_agents"], ep["seed"], 24)
+            sim = Simulator(inst, collision_system="strict", on_target="restart", max_episode_steps=24)
+            for traj in states:
+                np.testing.assert_array_equal(traj.starts, sim.positions)
+                sim.step(traj.actions[0].astype(np.int64))
+            assert sim.metrics()["avg_throughput"] == pytest.approx(best)
+    assert manifest["teacher_throughput"]
+    with pytest.raises(Exception, match="other settings"):
+        generate_dataset(preset, out, workers=1, progress=False)  # the same folder without the rival is refused
+    from railgun_policy.data import DatasetError
+    with pytest.raises(DatasetError, match="lifelong preset"):
+        generate_dataset(get_preset("tiny"), tmp_path / "m", workers=1, progress=False, rival="shipped")

@@ -22,7 +22,6 @@ the rollouts' CSR per mode.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -31,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from railgun_env import Instance, Simulator
+from railgun_env.files import file_sha256
 from railgun_env.generators import sample_starts_goals
 from railgun_env.instance import atomic_write_text
 
@@ -254,16 +254,6 @@ def dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed: int, map
     return _write_round_shard(cfg, grid, map_index, trajs, episodes)
 
 
-def _file_digest(path: Path) -> str | None:
-    if not path.exists():
-        return None
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def run_dagger(cfg: DaggerConfig, progress: bool = True, device: str | None = "cpu") -> dict:
     """Run (or finish) one DAgger round into ``cfg.out``; returns the manifest."""
     from tqdm.auto import tqdm
@@ -286,7 +276,7 @@ def run_dagger(cfg: DaggerConfig, progress: bool = True, device: str | None = "c
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     settings = {"format": DAGGER_FORMAT, "round": cfg.round, "config": asdict(cfg),
-                "model": {"path": str(model_dir), "sha256": _file_digest(model_dir / "model.safetensors")},
+                "model": {"path": str(model_dir), "sha256": file_sha256(model_dir / "model.safetensors")},
                 "source": {"path": str(source), "preset": src["preset"], "seed": src["seed"]},
                 "expert": src["expert"], "split": {"val_fraction": cfg.val_fraction, "split_seed": 0}}
     _check_settings(out, settings)

@@ -238,17 +238,20 @@ def solve_instance(instance: Instance, preset: DatasetPreset, seed: int) -> Traj
     return Trajectory(instance.starts.copy(), instance.goals.copy(), actions, solved, soc, lower, float(sol.runtime), seed)
 
 
-def generate_shard(preset: DatasetPreset, map_index: int, seed: int, out_dir: str | Path, grid: Grid | None = None) -> dict:
-    """Build, solve and write the shard of one map (``grid``: that map, for given maps); returns its statistics."""
+def generate_shard(preset: DatasetPreset, map_index: int, seed: int, out_dir: str | Path, grid: Grid | None = None,
+                   rival: str | None = None) -> dict:
+    """Build, solve and write the shard of one map (``grid``: that map, for given maps; ``rival``: a lifelong
+    preset's rival policy checkpoint, `railgun_policy.data.lifelong.lifelong_episodes`); returns its statistics."""
     from railgun_policy.planners.warmup import warm_up
 
     warm_up()  # once per process: compiling must not eat the expert's time limit
     grid = grid if grid is not None else map_for(preset, map_index, seed, out_dir)
     scenarios = scenario_seeds(preset, map_index, seed, grid)
     if preset.mode == "lifelong":
-        from .lifelong import lifelong_episodes
+        from .lifelong import lifelong_episodes, load_rival
 
-        trajs, episodes = lifelong_episodes(preset, grid, map_kind_of(preset, map_index, seed), scenarios)
+        trajs, episodes = lifelong_episodes(preset, grid, map_kind_of(preset, map_index, seed), scenarios,
+                                            None if rival is None else load_rival(rival))
         atomic_write_text(episodes_file(out_dir, map_index), json.dumps({"map_index": map_index, "episodes": episodes}) + "\n")
     else:
         trajs = []
@@ -334,9 +337,12 @@ def generate_dataset(
     progress: bool = True,
     on_shard: Callable[[int], None] | None = None,
     grids: dict[str, Grid] | None = None,
+    rival: str | None = None,
 ) -> dict:
     """Generate (or finish generating) a dataset into ``out_dir``; returns the manifest.
 
+    ``rival``: a policy checkpoint folder (``"shipped"``: the packaged weights) whose shielded episodes compete
+    with a lifelong preset's teacher for the labels (recorded with its SHA-256 in ``settings.json``).
     ``grids``: the user's maps for a ``map_kind="files"`` preset (`map_sources`, `preset_for_maps`); they are
     copied to ``out_dir/maps.json``. Shards already on disk are kept; the manifest (counts, solver settings,
     statistics) is written once every shard exists. ``on_shard`` is called with the map index of each shard this
@@ -354,6 +360,19 @@ def generate_dataset(
         expert = {"algo": "lacam*", "node_limit": preset.node_limit, "options": preset.expert_options,
                   "time_limit": preset.time_limit, "deterministic": preset.deterministic}
     settings = {"format": "railgun-dataset-v1", "preset": preset.to_json(), "seed": seed, "expert": expert}
+    if rival is not None:
+        if preset.mode != "lifelong":
+            raise DatasetError("a rival policy competes with the lifelong teacher: it needs a lifelong preset")
+        from railgun_env.files import file_sha256
+
+        from ..policy import SHIPPED_WEIGHTS
+
+        folder = SHIPPED_WEIGHTS if rival == "shipped" else Path(rival).resolve()
+        digest = file_sha256(folder / "model.safetensors")
+        if digest is None:
+            raise DatasetError(f"--rival {rival}: no model.safetensors in {folder}")
+        rival = "shipped" if rival == "shipped" else str(folder)
+        settings["rival"] = {"path": rival, "sha256": digest}
     if preset.map_kind == "files":
         if grids is None or list(grids) != list(preset.map_names):
             raise DatasetError("a preset of given maps needs those maps (grids=map_sources(...)) in its order")
@@ -376,14 +395,14 @@ def generate_dataset(
     try:
         grid_of = (lambda m: grids[preset.map_names[m]]) if preset.map_kind == "files" else (lambda m: None)
         if ray_address is not None:
-            _run_ray(preset, todo, seed, out, ray_address, finished, grid_of)
+            _run_ray(preset, todo, seed, out, ray_address, finished, grid_of, rival)
         elif workers <= 1:
             for m in todo:
-                generate_shard(preset, m, seed, out, grid_of(m))
+                generate_shard(preset, m, seed, out, grid_of(m), rival)
                 finished(m)
         else:
             with worker_pool(workers) as pool:
-                futures = {pool.submit(generate_shard, preset, m, seed, out, grid_of(m)): m for m in todo}
+                futures = {pool.submit(generate_shard, preset, m, seed, out, grid_of(m), rival): m for m in todo}
                 for f in as_completed(futures):
                     f.result()
                     finished(futures[f])
@@ -393,14 +412,14 @@ def generate_dataset(
 
 
 def _run_ray(preset: DatasetPreset, todo: list[int], seed: int, out: Path, address: str,
-             finished: Callable[[int], None], grid_of) -> None:
+             finished: Callable[[int], None], grid_of, rival: str | None = None) -> None:
     try:
         import ray
     except ImportError as exc:
         raise DatasetError("--ray needs the optional extra: pip install 'railgun[ray]'") from exc
     ray.init(address=None if address == "local" else address, ignore_reinit_error=True)
     remote = ray.remote(generate_shard)
-    pending = {remote.remote(preset, m, seed, str(out), grid_of(m)): m for m in todo}
+    pending = {remote.remote(preset, m, seed, str(out), grid_of(m), rival): m for m in todo}
     while pending:
         done, _ = ray.wait(list(pending), num_returns=1)
         ray.get(done)
@@ -480,6 +499,9 @@ def add_arguments(ap) -> None:
     ap.add_argument("--held-out", type=int, default=0, metavar="K",
                     help="also write OUT/held-out.jsonl: K instances per map and agent count that are not in the "
                          "training data (for railgun solve / eval before and after training)")
+    ap.add_argument("--rival", default=None, metavar="CHECKPOINT",
+                    help="lifelong presets: a policy checkpoint ('shipped': the packaged weights) whose shielded episode "
+                         "of each scenario competes with the teacher's; the one with the higher throughput gives the labels")
     ap.add_argument("--held-out-steps", type=int, default=256, help="episode length of the held-out instances (default 256)")
 
 
@@ -545,7 +567,7 @@ def main(args) -> int:
         else:
             preset = get_preset(args.preset, **overrides)
         manifest = generate_dataset(preset, args.out, seed=args.seed, workers=args.workers, ray_address=args.ray,
-                                    grids=grids)
+                                    grids=grids, rival=args.rival)
     except (DatasetError, ValueError) as exc:
         raise SystemExit(f"railgun data generate: {exc}") from exc
     t = manifest["totals"]

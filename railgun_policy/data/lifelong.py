@@ -12,7 +12,8 @@ Storage is the ordinary shard format (`railgun_policy.data.shards`), one traject
 ``actions`` the teacher's joint action ``(1, N)`` (status 2, partial); ``soc`` is the number of goals reached by that step,
 ``lower_bound`` the state's summed distance to the goals, ``solve_time`` the teacher's time for the step and
 ``seed`` the scenario's seed. So `railgun_policy.data.dataset.ExpertDataset` trains on it unchanged (one
-sample per state). Each map's episodes (throughput, steps, the teacher's re-plan counts) are written to
+sample per state). With a rival policy (``railgun data generate --rival``) each scenario is also run by the shielded
+policy and the labels come from whichever episode reached more goals (`lifelong_episodes`). Each map's episodes (throughput, steps, the teacher's re-plan counts) are written to
 ``map-NNNNN.json`` before its shard (`railgun_policy.data.generate.episodes_file`), and the manifest's ``teacher_throughput`` sums them per agent count.
 """
 
@@ -97,25 +98,78 @@ def teacher_episode(instance: Instance, preset: DatasetPreset, seed: int) -> tup
     return trajs, stats
 
 
-def lifelong_episodes(preset: DatasetPreset, grid: Grid, kind: str,
-                      scenarios: list[tuple[int, int]]) -> tuple[list[Trajectory], list[dict]]:
+def rival_episode(instance: Instance, preset: DatasetPreset, seed: int, policy) -> tuple[list[Trajectory], dict]:
+    """The shielded ``policy`` (a `railgun_policy.policy.RailgunPolicy`, default sampling seeded with ``seed``)
+    on ``instance`` for ``episode_steps``: its own states and actions, stored as `teacher_episode` stores the
+    teacher's, and the episode's statistics."""
+    episode = policy.episode(shield=True, seed=seed)
+    sim = Simulator(instance, collision_system="soft", on_target="restart", max_episode_steps=preset.episode_steps)
+    store = instance.distances
+    trajs: list[Trajectory] = []
+    t0 = time.perf_counter()
+    while not sim.done:
+        pos, goals, before = sim.positions.copy(), sim.goals.copy(), sim.arrivals
+        actions = np.asarray(episode.act(sim), dtype=np.int64)
+        label = sim.t % preset.label_stride == 0
+        sim.step(actions)
+        if label:
+            trajs.append(Trajectory(pos, goals, actions.astype(np.uint8)[None], True, int(sim.arrivals - before),
+                                    int(store.distances(goals, pos).sum()), 0.0, int(seed), partial=True))
+    return trajs, {"throughput": float(sim.metrics()["avg_throughput"]), "seconds": time.perf_counter() - t0}
+
+
+def lifelong_episodes(preset: DatasetPreset, grid: Grid, kind: str, scenarios: list[tuple[int, int]],
+                      rival=None) -> tuple[list[Trajectory], list[dict]]:
     """The labelled states of every scenario ``(num_agents, seed)`` of one map of generator ``kind``, in
-    order, and each episode's statistics."""
+    order, and each episode's statistics. With a ``rival`` policy (best of two, expert iteration's rule) the
+    shielded rival also runs each scenario, and the labels are those of the episode with the higher throughput
+    (the teacher's on a tie); the statistics name the source (``labels``) and both throughputs."""
     trajs: list[Trajectory] = []
     episodes = []
     for agents, inst_seed in scenarios:
         inst = lifelong_instance(grid, kind, agents, inst_seed, preset.episode_steps)
         labelled, stats = teacher_episode(inst, preset, inst_seed)
+        stats["labels"] = "teacher"
+        if rival is not None:
+            own, rival_stats = rival_episode(inst, preset, inst_seed, rival)
+            stats["rival_throughput"] = rival_stats["throughput"]
+            if rival_stats["throughput"] > stats["throughput"]:
+                labelled, stats["labels"] = own, "rival"
         trajs += labelled
         episodes.append({"kind": kind, **stats})
     return trajs, episodes
 
 
 def teacher_throughput(stats_files: list[Path]) -> dict:
-    """Mean teacher throughput per map kind over the maps' episode statistics files (those that exist)."""
-    per: dict[str, list[float]] = {}
+    """Per map kind over the maps' episode statistics files (those that exist): the episodes, the teacher's
+    mean throughput, and with a rival its mean throughput, the mean of the labelled (better) episodes and the
+    share of episodes labelled by the rival."""
+    per: dict[str, list[dict]] = {}
     for path in stats_files:
         if path.exists():
             for ep in json.loads(path.read_text())["episodes"]:
-                per.setdefault(ep["kind"], []).append(ep["throughput"])
-    return {kind: {"episodes": len(v), "mean": float(np.mean(v))} for kind, v in sorted(per.items())}
+                per.setdefault(ep["kind"], []).append(ep)
+    out = {}
+    for kind, eps in sorted(per.items()):
+        row = {"episodes": len(eps), "mean": float(np.mean([e["throughput"] for e in eps]))}
+        if all("rival_throughput" in e for e in eps):
+            row["rival_mean"] = float(np.mean([e["rival_throughput"] for e in eps]))
+            row["labelled_mean"] = float(np.mean([max(e["throughput"], e["rival_throughput"]) for e in eps]))
+            row["rival_share"] = float(np.mean([e["labels"] == "rival" for e in eps]))
+        out[kind] = row
+    return out
+
+
+_RIVALS: dict[str, object] = {}
+
+
+def load_rival(path: str):
+    """The rival policy of a worker process (loaded once per path, on the CPU, one thread's worth of work)."""
+    if path not in _RIVALS:
+        import torch
+
+        from railgun_policy.policy import RailgunPolicy
+
+        torch.set_num_threads(1)  # one worker process per core
+        _RIVALS[path] = RailgunPolicy.from_pretrained(None if path == "shipped" else path, device="cpu")
+    return _RIVALS[path]

@@ -15,10 +15,11 @@ from __future__ import annotations
 import numpy as np
 
 from railgun_env import Instance
+from railgun_env.grid import MOVES
 from railgun_env.distance import UNREACHABLE, DistanceStore
 
 from .lacam import LaCAM
-from .pibt import PIBTPolicy, actions_from_moves, distance_preferences_kernel, neighbor_table, pibt_step
+from .pibt import PIBTPolicy, actions_from_moves, initial_priorities, distance_preferences_kernel, neighbor_table, pibt_step
 
 
 def distinct_goals(cells: np.ndarray, goal_cells: np.ndarray, distances: DistanceStore, width: int) -> np.ndarray:
@@ -52,6 +53,18 @@ def distinct_goals(cells: np.ndarray, goal_cells: np.ndarray, distances: Distanc
     return out
 
 
+def window_progress(paths: np.ndarray, start: np.ndarray, goals: np.ndarray, distances: DistanceStore) -> int:
+    """Summed progress toward ``goals`` ``(N, 2)`` over a window of positions ``paths`` ``(k, N, 2)`` after
+    ``start`` ``(N, 2)``: each agent's distance at the start minus its distance at its first arrival on its goal
+    (then its whole distance), or at the window's end."""
+    seq = np.concatenate([start[None], paths]).astype(np.int64)  # (k+1, N, 2)
+    k1, n = seq.shape[:2]
+    d = distances.distances(np.broadcast_to(goals, seq.shape).reshape(-1, 2), seq.reshape(-1, 2)).reshape(k1, n)
+    arrived = (seq == goals[None]).all(axis=2)
+    first = np.where(arrived.any(axis=0), arrived.argmax(axis=0), k1 - 1)
+    return int((d[0] - d[first, np.arange(n)]).sum())
+
+
 class LifelongLaCAM:
     """LaCAM re-planned every ``replan_every`` steps toward the current goals: ``act(sim) -> (N,)``.
 
@@ -70,7 +83,7 @@ class LifelongLaCAM:
 
     def __init__(self, replan_every: int = 12, replan_node_limit: int = 20000, replan_refine_turns: int = 4,
                  replan_time_limit: float = 2.0, carry_priorities: bool = True, release_arrivals: bool = True,
-                 seed: int = 0) -> None:
+                 window_check: bool = False, seed: int = 0) -> None:
         for name, value in (("replan_every", replan_every), ("replan_node_limit", replan_node_limit)):
             if int(value) != value or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -81,6 +94,7 @@ class LifelongLaCAM:
         self.replan_every, self.replan_node_limit = int(replan_every), int(replan_node_limit)
         self.replan_refine_turns, self.replan_time_limit = int(replan_refine_turns), float(replan_time_limit)
         self.carry_priorities, self.release_arrivals = bool(carry_priorities), bool(release_arrivals)
+        self.window_check = bool(window_check)
         self._grid: tuple[np.ndarray, np.ndarray] | None = None  # (obstacles, neighbor table)
         self.planner = LaCAM(anytime=self.replan_refine_turns > 0, refine_turns=self.replan_refine_turns,
                              respect_episode_limit=False)
@@ -98,7 +112,7 @@ class LifelongLaCAM:
         self._since_goal: np.ndarray | None = None  # steps since each agent's last goal (carry_priorities)
         self._goals_seen: np.ndarray | None = None
         self._rng = np.random.default_rng(self.seed)
-        self.stats = {"replans": 0, "planned": 0, "pibt_steps": 0, "released_steps": 0}
+        self.stats = {"replans": 0, "planned": 0, "pibt_steps": 0, "released_steps": 0, "pibt_windows": 0}
 
     def _replan(self, sim) -> None:
         inst = sim.instance
@@ -115,6 +129,29 @@ class LifelongLaCAM:
             self.stats["planned"] += 1
             paths = sol.paths[1: self.replan_every + 1]
             self._plan = paths if len(paths) else sol.paths[:1]  # everyone already on its (proxy) goal: wait
+        if self.window_check:
+            greedy = self._pibt_window(sim, goals, seed)
+            if self._plan is None or window_progress(greedy, sim.positions, window.goals, inst.distances) > \
+                    window_progress(self._plan, sim.positions, window.goals, inst.distances):
+                self._plan = greedy
+                self.stats["pibt_windows"] += 1
+
+    def _pibt_window(self, sim, goal_cells: np.ndarray, seed: int) -> np.ndarray:
+        """``(k, N, 2)``: the positions of ``replan_every`` PIBT steps from the current state toward the flat
+        ``goal_cells`` (held fixed; priorities from the steps since each agent's last goal with a distance-ordered
+        fraction, as the plans' roots, seeded tie-break)."""
+        obstacles, store, w = sim.instance.grid.obstacles, sim.instance.distances, sim.width
+        pibt = PIBTPolicy(seed)
+        pos = sim.positions.astype(np.int64)
+        cells = pos[:, 0] * w + pos[:, 1]
+        fraction = initial_priorities(store.neighbour_costs(goal_cells, cells)[:, 0], pibt.rng)
+        pibt.continue_from(self._since_goal + fraction, goal_cells)
+        out = np.empty((self.replan_every,) + pos.shape, dtype=np.int64)
+        for s in range(self.replan_every):
+            moves = pibt.act_cells(obstacles, pos[:, 0] * w + pos[:, 1], goal_cells, store)
+            pos = pos + MOVES[moves]
+            out[s] = pos
+        return out
 
     def act(self, sim) -> np.ndarray:
         """Joint action ``(N,)`` int64 for the simulator's current state."""

@@ -608,6 +608,12 @@ class PIBTPolicy:
         self.rng = np.random.default_rng(self.seed)
         self.priorities: np.ndarray | None = None
 
+    def continue_from(self, priorities: np.ndarray, goal_cells: np.ndarray) -> None:
+        """Go on with an episode whose agents have PIBT ``priorities`` ``(N,)`` and flat ``goal_cells`` ``(N,)``
+        (the next `act_cells` without ``new_episode`` updates them as after any step)."""
+        self.priorities = np.asarray(priorities, dtype=np.float64).copy()
+        self._last_goals = np.asarray(goal_cells, dtype=np.int32).copy()
+
     def act(self, state) -> np.ndarray:
         """Joint action ``(N,)`` int64; agents off the map (``state``'s ``active``, ``on_target="finish"``) wait."""
         st = as_agent_state(state)
