@@ -70,6 +70,38 @@ def test_collision_free_with_shared_goals_under_strict_rules():
         assert policy.stats["planned"] >= 1
 
 
+def test_window_progress_hand_worked():
+    """Agent 0 walks 3 cells to its goal (progress 3, frozen at its arrival even as it steps off again), agent 1
+    starts on its goal (0) and wanders, agent 2 steps forward and back (0 at the window's end)."""
+    from railgun_policy.planners.lifelong import window_progress
+
+    grid = parse_pogema_map("......\n......")
+    start = np.array([[0, 0], [0, 5], [1, 0]])
+    goals = np.array([[0, 3], [0, 5], [1, 4]])
+    paths = np.array([[[0, 1], [0, 4], [1, 1]], [[0, 2], [0, 5], [1, 1]], [[0, 3], [0, 4], [1, 0]], [[0, 4], [0, 4], [1, 0]]])
+    assert window_progress(paths, start, goals, DistanceStore(grid.obstacles)) == 3
+    assert window_progress(paths[:1], start, goals, DistanceStore(grid.obstacles)) == 1 + 0 + 1
+
+
+def test_window_check_runs_pibt_windows_where_the_plan_search_finds_nothing():
+    """With a one-node budget LaCAM finds no plan on a crowded map: without the window check every such step
+    is a PIBT fallback step; with it each re-plan executes a PIBT window instead (no fallback step), and the
+    joint moves stay conflict-free under the strict rules."""
+    rng = np.random.default_rng(5)
+    rows = ["".join("#" if rng.random() < 0.1 else "." for _ in range(8)) for _ in range(8)]
+    grid = parse_pogema_map("\n".join(rows))
+    labels = grid.components()
+    big = np.argwhere(labels == np.bincount(labels[labels >= 0].ravel()).argmax())
+    perm = rng.permutation(len(big))
+    inst = Instance(grid, big[perm[:16]], big[perm[16:32]])
+    plain = LifelongLaCAMConfig(replan_every=4, replan_node_limit=1, replan_refine_turns=0)
+    _, without = _run(inst, plain, steps=24)
+    sim, with_check = _run(inst, dataclasses.replace(plain, window_check=True), steps=24)
+    assert without.stats["pibt_steps"] > 0 and with_check.stats["pibt_steps"] == 0
+    assert with_check.stats["pibt_windows"] >= with_check.stats["replans"] - with_check.stats["planned"] > 0
+    assert sim.arrivals > 0
+
+
 def test_deterministic_for_a_seed_under_a_node_budget():
     rng = np.random.default_rng(5)
     grid = parse_pogema_map("\n".join("." * 8 for _ in range(8)))
