@@ -256,3 +256,16 @@ def test_a_rival_policy_gives_the_labels_where_its_episode_reaches_more_goals(tm
     from railgun_policy.data import DatasetError
     with pytest.raises(DatasetError, match="lifelong preset"):
         generate_dataset(get_preset("tiny"), tmp_path / "m", workers=1, progress=False, rival="shipped")
+
+
+def test_cli_generates_lifelong_labels_and_names_what_it_made(tmp_path, capsys):
+    from railgun_policy.cli import main
+
+    out = tmp_path / "ll"
+    assert main(["data", "generate", "--preset", "tiny-lifelong", "--rival", "shipped", "--out", str(out),
+                 "--workers", "1", "--held-out", "1", "--held-out-steps", "8"]) == 0
+    printed = capsys.readouterr().out
+    assert "labelled states" in printed and "teacher throughput" in printed and "rival" in printed
+    assert (out / "held-out.jsonl").exists()
+    with pytest.raises(SystemExit, match="lifelong preset"):
+        main(["data", "generate", "--preset", "tiny", "--rival", "shipped", "--out", str(tmp_path / "m"), "--workers", "1"])

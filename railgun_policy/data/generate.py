@@ -572,8 +572,15 @@ def main(args) -> int:
         raise SystemExit(f"railgun data generate: {exc}") from exc
     t = manifest["totals"]
     print(f"{args.out}: {manifest['description']}")
-    print(f"{args.out}: {t['solved']}/{t['instances']} solved, {t['samples']} samples, "
-          f"SoC/LB {manifest['soc_over_lower_bound']:.3f}, {manifest['bytes_per_sample']:.1f} bytes/sample")
+    if "teacher_throughput" in manifest:
+        per = ", ".join(f"{kind} {row['mean']:.3f}" + (f" (rival {row['rival_mean']:.3f}, labels {row['labelled_mean']:.3f})"
+                                                       if "rival_mean" in row else "")
+                        for kind, row in manifest["teacher_throughput"].items())
+        print(f"{args.out}: {t['samples']} labelled states, {manifest['bytes_per_sample']:.1f} bytes/sample; "
+              f"teacher throughput {per}")
+    else:
+        print(f"{args.out}: {t['solved']}/{t['instances']} solved, {t['samples']} samples, "
+              f"SoC/LB {manifest['soc_over_lower_bound']:.3f}, {manifest['bytes_per_sample']:.1f} bytes/sample")
     if t["solved"] == 0:
         print(f"railgun data generate: {args.out}: the expert solved no instance, so the dataset holds no sample; "
               "raise --node-limit / --time-limit", file=sys.stderr)
