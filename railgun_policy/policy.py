@@ -52,6 +52,24 @@ PRECISIONS = ("bf16", "fp32")
 SYMMETRY_ENSEMBLES = (1, 4, 8)
 """Test-time ensembles `RailgunPolicy` offers: 1 (off), 4 (the rotations), 8 (rotations and reflections)."""
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default"
+SHIPPED_LIFELONG_WEIGHTS = Path(__file__).resolve().parent / "weights" / "lifelong"
+"""The second shipped model, fine-tuned on lifelong labels (docs/lifelong.md): the default of lifelong runs."""
+SHIPPED_NAMES = {"shipped": SHIPPED_WEIGHTS, "shipped-lifelong": SHIPPED_LIFELONG_WEIGHTS}
+"""Names of the shipped checkpoints, accepted wherever a checkpoint folder is."""
+
+
+def shipped_checkpoint(mode: str = "mapf") -> str:
+    """The name of the shipped checkpoint for ``mode``: ``"shipped-lifelong"`` for lifelong runs (``"lmapf"``)
+    when this installation has it, else ``"shipped"``."""
+    lifelong = mode == "lmapf" and (SHIPPED_LIFELONG_WEIGHTS / "model.safetensors").exists()
+    return "shipped-lifelong" if lifelong else "shipped"
+
+
+def checkpoint_folder(path: str | Path | None) -> Path:
+    """The folder of a checkpoint: a path, a name of `SHIPPED_NAMES`, or None (the default shipped weights)."""
+    if path is None:
+        return SHIPPED_WEIGHTS
+    return SHIPPED_NAMES.get(str(path), Path(path))
 MAX_PASS_CELLS = 1 << 19
 """Maps with more padded cells than this (e.g. beyond 512x1024) run the U-Net in row bands (`tiled_forward`) unless
 `RailgunPolicy` is given ``band_rows``; the whole-map pass's activations grow with the map."""
@@ -135,12 +153,13 @@ class RailgunPolicy:
     @classmethod
     def from_pretrained(cls, path: str | Path | None = None, device=None, precision: str = "fp32",
                         symmetries: int = 1, band_rows: int | None = None) -> "RailgunPolicy":
-        """Load a checkpoint folder (``None``: the weights shipped with the package). ``precision="bf16"``
+        """Load a checkpoint folder (``None`` or ``"shipped"``: the weights shipped with the package,
+        ``"shipped-lifelong"``: the shipped lifelong model, `SHIPPED_NAMES`). ``precision="bf16"``
         runs the U-Net under bfloat16 autocast (faster on CPUs with AMX / AVX-512 BF16; logits differ slightly);
         ``symmetries``: the test-time symmetry ensemble (1: off, 4 or 8; see the module docstring);
         ``band_rows``: run the U-Net in row bands of this many rows (bounded memory on large maps; None: only
         maps beyond `MAX_PASS_CELLS`, see `railgun_policy.unet.tiled_forward`)."""
-        folder = Path(path) if path is not None else SHIPPED_WEIGHTS
+        folder = checkpoint_folder(path)
         config, state = load_checkpoint(folder)
         fs = get_feature_set(config["feature_set"]["name"])
         if fs.spec() != config["feature_set"]:
@@ -455,7 +474,7 @@ def load_checkpoint(folder: str | Path) -> tuple[dict, dict]:
     folder = Path(folder)
     cfg_path, weights = folder / "config.json", folder / "model.safetensors"
     if not cfg_path.exists() or not weights.exists():
-        if folder == SHIPPED_WEIGHTS:
+        if folder in SHIPPED_NAMES.values():
             raise CheckpointError(f"no shipped weights in this installation ({folder}); pass a checkpoint path")
         raise CheckpointError(f"{folder} is not a checkpoint folder (needs config.json and model.safetensors)")
     try:

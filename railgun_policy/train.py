@@ -81,9 +81,9 @@ def _rank() -> tuple[int, int]:
 def init_weights(model: UNet, checkpoint: str | Path, feature_set: str) -> None:
     """Start ``model`` from a checkpoint's weights (``"shipped"``: the packaged ones). The checkpoint must have the
     same feature set and layer shapes; its map border may differ (borders share all parameters)."""
-    from .policy import SHIPPED_WEIGHTS, CheckpointError, load_checkpoint
+    from .policy import CheckpointError, checkpoint_folder, load_checkpoint
 
-    folder = SHIPPED_WEIGHTS if str(checkpoint) == "shipped" else Path(checkpoint)
+    folder = checkpoint_folder(checkpoint)
     config, state = load_checkpoint(folder)
     if config["feature_set"].get("name") != feature_set:
         raise CheckpointError(f"--init {checkpoint} uses feature set {config['feature_set'].get('name')!r}, "

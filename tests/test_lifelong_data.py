@@ -269,3 +269,24 @@ def test_cli_generates_lifelong_labels_and_names_what_it_made(tmp_path, capsys):
     assert (out / "held-out.jsonl").exists()
     with pytest.raises(SystemExit, match="lifelong preset"):
         main(["data", "generate", "--preset", "tiny", "--rival", "shipped", "--out", str(tmp_path / "m"), "--workers", "1"])
+
+
+def test_lifelong_runs_default_to_the_shipped_lifelong_model(tmp_path):
+    """Without a checkpoint, lifelong runs of the learned algorithms use the second shipped model and say so in
+    every record; MAPF runs keep the default weights; the two models are different weights."""
+    import torch
+
+    from railgun_env import Instance
+    from railgun_policy.evaluation import results, runner
+    from railgun_policy.policy import RailgunPolicy
+
+    default, lifelong = RailgunPolicy.from_pretrained(), RailgunPolicy.from_pretrained("shipped-lifelong")
+    pairs = zip(default.model.state_dict().values(), lifelong.model.state_dict().values())
+    assert any(not torch.equal(a, b) for a, b in pairs)
+    grid = load_map(["......", "......"])
+    inst = Instance(grid, [[0, 0], [1, 5]], [[1, 5], [0, 0]], name="swap", seed=0, max_episode_steps=8,
+                    goal_sequences=[[[1, 5], [0, 0]] * 5, [[0, 0], [1, 5]] * 5])
+    for mode, name in (("lmapf", "shipped-lifelong"), ("mapf", "shipped")):
+        out = tmp_path / f"{mode}.jsonl"
+        runner.run([inst], ["railgun-shield"], mode, out, progress=False, workers=1, warm=False)
+        assert [r["checkpoint"] for r in results.read_results(out)] == [name]

@@ -171,5 +171,5 @@ def load_rival(path: str):
         from railgun_policy.policy import RailgunPolicy
 
         torch.set_num_threads(1)  # one worker process per core
-        _RIVALS[path] = RailgunPolicy.from_pretrained(None if path == "shipped" else path, device="cpu")
+        _RIVALS[path] = RailgunPolicy.from_pretrained(path, device="cpu")
     return _RIVALS[path]

@@ -78,8 +78,9 @@ class AlgoConfig:
     run (`run_settings`) are the `dataclasses.asdict` of the parts that change its results.
     """
 
-    checkpoint: str | None = setting(None, "policy checkpoint folder of the learned algorithms (default: the shipped "
-                                     "weights)")
+    checkpoint: str | None = setting(None, "policy checkpoint folder of the learned algorithms, or 'shipped' / "
+                                     "'shipped-lifelong' (default: the shipped weights; lifelong runs: the shipped "
+                                     "lifelong model)")
     ppo_model: str | None = setting(None,
         "SB3 zip of the ppo-decentralized agent; PPO.load unpickles it, so a crafted file can run code: load only "
         "files you trust")
@@ -124,13 +125,13 @@ class AlgoConfig:
         when not 1); the `LifelongLaCAMConfig` fields (lacam-lifelong); ``ppo_model`` (ppo-decentralized)."""
         out: dict = {"algo_seed": self.seed}
         if algorithm in GUIDED:
-            out["checkpoint"] = str(Path(self.checkpoint).resolve()) if self.checkpoint else "shipped"
+            out["checkpoint"] = checkpoint_label(self.checkpoint)
             out["precision"] = self.precision
             if self.symmetries != 1:
                 out["symmetries"] = self.symmetries
         if algorithm in LEARNED:
             shield = self.shield_of(algorithm)
-            out["checkpoint"] = str(Path(self.checkpoint).resolve()) if self.checkpoint else "shipped"
+            out["checkpoint"] = checkpoint_label(self.checkpoint)
             out["precision"] = self.precision
             out.update(dataclasses.asdict(self.sampling.resolved(shield is not None)))
             if self.symmetries != 1:  # (not stored when off, so folders from before the option stay comparable)
@@ -291,6 +292,14 @@ def run_classical(instance: Instance, algorithm: str, mode: str, config: AlgoCon
 
 
 # ------------------------------------------------------------------------------------------ learned runs
+
+
+def checkpoint_label(checkpoint: str | None) -> str:
+    """How records name a checkpoint: ``"shipped"`` (None too) or ``"shipped-lifelong"`` for the packaged
+    weights, else the folder's resolved path."""
+    if checkpoint is None or str(checkpoint) in ("shipped", "shipped-lifelong"):
+        return str(checkpoint or "shipped")
+    return str(Path(checkpoint).resolve())
 
 
 def load_policy(checkpoint: str | None, device: str | None = "cpu", precision: str = "fp32", symmetries: int = 1):

@@ -15,6 +15,7 @@ size for the learned ones (their U-Net passes are batched, see `algorithms.run_l
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import sys
 import warnings
@@ -287,6 +288,10 @@ def run(instances: list[Instance], algorithms: Iterable[str], mode: str, results
     other settings. Returns ``{"written", "skipped", "reused", "notes", "instances"}``: new records (reused ones included),
     records already there, records taken over from mapf-mode runs (`reuse_mapf_runs`), notes, instances."""
     config = config or AlgoConfig()
+    if config.checkpoint is None and mode == "lmapf":  # lifelong runs default to the shipped lifelong model
+        from ..policy import shipped_checkpoint
+
+        config = dataclasses.replace(config, checkpoint=shipped_checkpoint(mode))
     algos = check_algorithms(algorithms)
     instances = drop_duplicates(instances)
     if ray_address is not None:

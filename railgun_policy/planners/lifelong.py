@@ -7,7 +7,9 @@ its goal mid-window is handed its next goal by the simulator at once and heads f
 on (until then it follows its plan, which keeps the joint moves collision-free). LaCAM needs distinct goals,
 lifelong goal streams need not be: of the agents sharing a goal the nearest keeps it and the others head for
 the nearest cells no goal claims (`distinct_goals`). A re-plan that finds no plan within its budget gives
-that one step to PIBT (`PIBTPolicy`), and the next step re-plans.
+that one step to PIBT (`PIBTPolicy`), and the next step re-plans. With ``window_check`` each re-plan also rolls
+PIBT out over the window and executes whichever makes more progress in it (`window_progress`; measured myopic in
+warehouses, so off by default). `LifelongLaCAM.first_action` labels a state another policy reached.
 """
 
 from __future__ import annotations
@@ -15,11 +17,12 @@ from __future__ import annotations
 import numpy as np
 
 from railgun_env import Instance
-from railgun_env.grid import MOVES
 from railgun_env.distance import UNREACHABLE, DistanceStore
+from railgun_env.grid import MOVES
 
 from .lacam import LaCAM
-from .pibt import PIBTPolicy, actions_from_moves, initial_priorities, distance_preferences_kernel, neighbor_table, pibt_step
+from .pibt import (PIBTPolicy, actions_from_moves, distance_preferences_kernel, initial_priorities, neighbor_table,
+                   pibt_step)
 
 
 def distinct_goals(cells: np.ndarray, goal_cells: np.ndarray, distances: DistanceStore, width: int) -> np.ndarray:
