@@ -170,8 +170,9 @@ def test_lifelong_dagger_round_labels_the_policys_own_states(tmp_path):
     import torch
 
     from railgun_env.simulator import find_conflict
-    from railgun_policy.data.dagger import DaggerConfig, lifelong_rollout, run_dagger
+    from railgun_policy.data.dagger import DaggerConfig, run_dagger
     from railgun_policy.data.generate import map_for, map_kind_of
+    from railgun_policy.data.lifelong import lifelong_rollout
     from railgun_policy.features import get_feature_set
     from railgun_policy.policy import RailgunPolicy
     from railgun_policy.unet import UNet, UNetConfig

@@ -129,21 +129,6 @@ def rollout(policy, instance: Instance, shield: bool, seed: int, max_steps: int)
     return np.stack(hist).astype(np.int64)
 
 
-def lifelong_rollout(policy, instance: Instance, shield: bool, seed: int, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One lifelong episode of ``policy`` under POGEMA's soft collisions: positions ``(T+1, N, 2)``, the
-    goals at each step ``(T+1, N, 2)`` and the joint actions ``(T, N)``."""
-    episode = policy.episode(shield=True if shield else None, seed=seed)
-    sim = Simulator(instance, collision_system="soft", on_target="restart", max_episode_steps=steps)
-    pos, goals, acts = [sim.positions.copy()], [sim.goals.copy()], []
-    while not sim.done:
-        a = np.asarray(episode.act(sim), dtype=np.int64)
-        sim.step(a)
-        acts.append(a)
-        pos.append(sim.positions.copy())
-        goals.append(sim.goals.copy())
-    return np.stack(pos).astype(np.int64), np.stack(goals).astype(np.int64), np.stack(acts)
-
-
 def steps_since_goal(goals: np.ndarray) -> np.ndarray:
     """``(T+1, N)``: at each step of goals ``(T+1, N, 2)``, the steps since each agent's goal last changed
     (0 at the start and on the step a new goal appears), the lifelong teacher's priority counter."""
@@ -152,6 +137,17 @@ def steps_since_goal(goals: np.ndarray) -> np.ndarray:
         changed = (goals[t] != goals[t - 1]).any(axis=1)
         out[t] = np.where(changed, 0, out[t - 1] + 1)
     return out
+
+
+def _episode_draws(cfg: DaggerConfig, preset: DatasetPreset, source_seed: int, map_index: int, grid,
+                   rng: np.random.Generator):
+    """``(k, num_agents, instance seed)`` of each rollout of one map's round: the agent count drawn from ``rng``
+    among the map's scenario counts, the seed from ``(seed, round, map, k)``. A generator: each draw is taken when
+    its episode starts, so ``rng``'s later draws (the states) keep their order."""
+    counts = [a for a, _ in scenario_seeds(preset, map_index, source_seed, grid)]
+    for k in range(cfg.episodes_per_map):
+        n = int(counts[int(rng.integers(len(counts)))])
+        yield k, n, int(np.random.SeedSequence([cfg.seed, cfg.round, map_index, k]).generate_state(1)[0])
 
 
 def lifelong_dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed: int, map_index: int, policy) -> dict:
@@ -164,17 +160,14 @@ def lifelong_dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed:
     from railgun_policy.planners.lifelong import LifelongLaCAM
 
     from .generate import map_kind_of
-    from .lifelong import lifelong_instance
+    from .lifelong import arrivals, lifelong_instance, lifelong_rollout
 
     grid = map_for(preset, map_index, source_seed)
     kind = map_kind_of(preset, map_index, source_seed)
-    counts = [a for a, _ in scenario_seeds(preset, map_index, source_seed, grid)]
     rng = np.random.default_rng([cfg.seed, cfg.round, map_index])
     trajs: list[Trajectory] = []
     episodes = []
-    for k in range(cfg.episodes_per_map):
-        n = int(counts[int(rng.integers(len(counts)))])
-        inst_seed = int(np.random.SeedSequence([cfg.seed, cfg.round, map_index, k]).generate_state(1)[0])
+    for k, n, inst_seed in _episode_draws(cfg, preset, source_seed, map_index, grid, rng):
         steps = min(cfg.max_steps, preset.episode_steps)
         inst = lifelong_instance(grid, kind, n, inst_seed, steps)
         shield = k % 2 == 0
@@ -192,7 +185,7 @@ def lifelong_dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed:
                 trajs.append(Trajectory(pos[t].copy(), goals[t].copy(), label.astype(np.uint8)[None], True, 0, lower, 0.0,
                                         inst_seed + t, partial=True))
             replay.step(acts[t])
-        throughput = float(np.sum((pos[1:] == goals[:-1]).all(axis=2))) / steps
+        throughput = float(arrivals(pos, goals).sum()) / steps
         episodes.append({"num_agents": n, "shield": shield, "solved": None, "throughput": throughput,
                          "steps": int(len(pos) - 1), "states": chosen.tolist(), "trouble": float(score.sum())})
     return _write_round_shard(cfg, grid, map_index, trajs, episodes)
@@ -213,13 +206,10 @@ def dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed: int, map
     if preset.mode == "lifelong":
         return lifelong_dagger_shard(cfg, preset, source_seed, map_index, policy)
     grid = map_for(preset, map_index, source_seed)
-    counts = [a for a, _ in scenario_seeds(preset, map_index, source_seed, grid)]
     rng = np.random.default_rng([cfg.seed, cfg.round, map_index])
     trajs: list[Trajectory] = []
     episodes = []
-    for k in range(cfg.episodes_per_map):
-        n = int(counts[int(rng.integers(len(counts)))])
-        inst_seed = int(np.random.SeedSequence([cfg.seed, cfg.round, map_index, k]).generate_state(1)[0])
+    for k, n, inst_seed in _episode_draws(cfg, preset, source_seed, map_index, grid, rng):
         starts, goals = sample_starts_goals(grid, n, np.random.default_rng(inst_seed))
         inst = Instance(grid, starts, goals, name=grid.name, seed=inst_seed)
         shield = k % 2 == 0

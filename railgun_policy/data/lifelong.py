@@ -70,30 +70,61 @@ def lifelong_instance(grid: Grid, kind: str, num_agents: int, seed: int, steps: 
     return inst
 
 
+def run_lifelong(act, instance: Instance, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One lifelong episode of ``steps`` steps under POGEMA's rules (soft collisions, ``on_target="restart"``),
+    ``act(sim) -> (N,)`` choosing each joint action: positions ``(T+1, N, 2)``, the goals at each step
+    ``(T+1, N, 2)``, the joint actions ``(T, N)`` and the seconds ``act`` took at each step ``(T,)``."""
+    sim = Simulator(instance, collision_system="soft", on_target="restart", max_episode_steps=steps)
+    pos, goals, acts, seconds = [sim.positions.copy()], [sim.goals.copy()], [], []
+    while not sim.done:
+        t0 = time.perf_counter()
+        a = np.asarray(act(sim), dtype=np.int64)
+        seconds.append(time.perf_counter() - t0)
+        sim.step(a)
+        acts.append(a)
+        pos.append(sim.positions.copy())
+        goals.append(sim.goals.copy())
+    return (np.stack(pos).astype(np.int64), np.stack(goals).astype(np.int64), np.stack(acts),
+            np.asarray(seconds, dtype=np.float64))
+
+
+def lifelong_rollout(policy, instance: Instance, shield: bool, seed: int, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One lifelong episode of ``policy`` (a `railgun_policy.policy.RailgunPolicy`: shielded or not, default
+    sampling seeded with ``seed``): `run_lifelong`'s positions, goals and actions."""
+    episode = policy.episode(shield=True if shield else None, seed=seed)
+    return run_lifelong(episode.act, instance, steps)[:3]
+
+
+def arrivals(positions: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """``(T,)`` goals reached by each step of an episode (positions and goals ``(T+1, N, 2)``): the agents standing
+    on the goal they had before the step, the lifelong rule's count."""
+    return (positions[1:] == goals[:-1]).all(axis=2).sum(axis=1)
+
+
+def labelled_states(instance: Instance, positions: np.ndarray, goals: np.ndarray, actions: np.ndarray, stride: int,
+                    seed: int, seconds: np.ndarray | None = None) -> list[Trajectory]:
+    """Every ``stride``-th state of an episode (from step 0) with its joint action, as partial one-step
+    trajectories (``soc``: the goals reached by that step; ``lower_bound``: the state's summed distance to its
+    goals; ``solve_time``: ``seconds`` of that step, or 0)."""
+    store = instance.distances
+    reached = arrivals(positions, goals)
+    return [Trajectory(positions[t].copy(), goals[t].copy(), actions[t].astype(np.uint8)[None], True, int(reached[t]),
+                       int(store.distances(goals[t], positions[t]).sum()),
+                       0.0 if seconds is None else float(seconds[t]), int(seed), partial=True)
+            for t in range(0, len(actions), stride)]
+
+
 def teacher_episode(instance: Instance, preset: DatasetPreset, seed: int) -> tuple[list[Trajectory], dict]:
     """Run the teacher on ``instance`` for the preset's ``episode_steps``; returns the labelled states (every
     ``label_stride``-th, from step 0) and the episode's statistics."""
     from railgun_policy.planners.lifelong import LifelongLaCAM
 
     teacher = LifelongLaCAM(**asdict(preset.teacher()), seed=seed)
-    sim = Simulator(instance, collision_system="soft", on_target="restart", max_episode_steps=preset.episode_steps)
-    store = instance.distances
-    trajs: list[Trajectory] = []
     t0 = time.perf_counter()
-    while not sim.done:
-        pos, goals = sim.positions.copy(), sim.goals.copy()
-        before = sim.arrivals
-        t_step = time.perf_counter()
-        actions = np.asarray(teacher.act(sim), dtype=np.int64)
-        spent = time.perf_counter() - t_step
-        label = sim.t % preset.label_stride == 0
-        sim.step(actions)
-        if label:
-            lower = int(store.distances(goals, pos).sum())
-            trajs.append(Trajectory(pos, goals, actions.astype(np.uint8)[None], True, int(sim.arrivals - before), lower,
-                                    float(spent), int(seed), partial=True))
-    stats = {"num_agents": instance.num_agents, "seed": int(seed), "steps": int(sim.t),
-             "throughput": float(sim.metrics()["avg_throughput"]), "labelled": len(trajs),
+    pos, goals, acts, seconds = run_lifelong(teacher.act, instance, preset.episode_steps)
+    trajs = labelled_states(instance, pos, goals, acts, preset.label_stride, seed, seconds)
+    stats = {"num_agents": instance.num_agents, "seed": int(seed), "steps": len(acts),
+             "throughput": float(arrivals(pos, goals).sum()) / preset.episode_steps, "labelled": len(trajs),
              "seconds": time.perf_counter() - t0, **{k: int(v) for k, v in teacher.stats.items()}}
     return trajs, stats
 
@@ -102,20 +133,11 @@ def rival_episode(instance: Instance, preset: DatasetPreset, seed: int, policy) 
     """The shielded ``policy`` (a `railgun_policy.policy.RailgunPolicy`, default sampling seeded with ``seed``)
     on ``instance`` for ``episode_steps``: its own states and actions, stored as `teacher_episode` stores the
     teacher's, and the episode's statistics."""
-    episode = policy.episode(shield=True, seed=seed)
-    sim = Simulator(instance, collision_system="soft", on_target="restart", max_episode_steps=preset.episode_steps)
-    store = instance.distances
-    trajs: list[Trajectory] = []
     t0 = time.perf_counter()
-    while not sim.done:
-        pos, goals, before = sim.positions.copy(), sim.goals.copy(), sim.arrivals
-        actions = np.asarray(episode.act(sim), dtype=np.int64)
-        label = sim.t % preset.label_stride == 0
-        sim.step(actions)
-        if label:
-            trajs.append(Trajectory(pos, goals, actions.astype(np.uint8)[None], True, int(sim.arrivals - before),
-                                    int(store.distances(goals, pos).sum()), 0.0, int(seed), partial=True))
-    return trajs, {"throughput": float(sim.metrics()["avg_throughput"]), "seconds": time.perf_counter() - t0}
+    pos, goals, acts = lifelong_rollout(policy, instance, True, seed, preset.episode_steps)
+    trajs = labelled_states(instance, pos, goals, acts, preset.label_stride, seed)
+    return trajs, {"throughput": float(arrivals(pos, goals).sum()) / preset.episode_steps,
+                   "seconds": time.perf_counter() - t0}
 
 
 def lifelong_episodes(preset: DatasetPreset, grid: Grid, kind: str, scenarios: list[tuple[int, int]],
