@@ -65,6 +65,13 @@ def shipped_checkpoint(mode: str = "mapf") -> str:
     return "shipped-lifelong" if lifelong else "shipped"
 
 
+def checkpoint_label(path: str | Path | None) -> str:
+    """How results name a checkpoint: its `SHIPPED_NAMES` name (None: ``"shipped"``), else its resolved path."""
+    if path is None or str(path) in SHIPPED_NAMES:
+        return str(path or "shipped")
+    return str(Path(path).resolve())
+
+
 def checkpoint_folder(path: str | Path | None) -> Path:
     """The folder of a checkpoint: a path, a name of `SHIPPED_NAMES`, or None (the default shipped weights)."""
     if path is None:

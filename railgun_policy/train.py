@@ -130,28 +130,34 @@ def lr_at(step: int, total: int, base: float, warmup: int) -> float:
     return base * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
+def _validation_maps(dataset_root: str, val_fraction: float):
+    """A dataset's settings, preset and the map indices `ExpertDataset` holds out for validation (all maps when
+    the split leaves none)."""
+    import json
+
+    from .data.dataset import split_maps
+    from .data.presets import DatasetPreset
+
+    settings = json.loads((Path(dataset_root) / "settings.json").read_text())
+    preset = DatasetPreset.from_json(settings["preset"])
+    _, val_maps = split_maps(preset.num_maps, val_fraction)
+    return settings, preset, (val_maps if len(val_maps) else np.arange(preset.num_maps))
+
+
 def rollout_check(policy: RailgunPolicy, dataset_root: str, num_instances: int, num_agents: int, seed: int,
                   val_fraction: float = 0.1, progress: bool = False, shield: bool = True) -> dict:
     """CSR and mean SoC of the policy (``shield``: with the default shield, else unshielded, both with their
     default sampling) on fresh instances of held-out (validation) maps under POGEMA's soft collisions;
     ``val_fraction`` must be the training run's, so that the maps are the ones `ExpertDataset` held out.
     ``progress``: a bar over the instances."""
-    import json
-
     from tqdm.auto import tqdm
 
     from railgun_env import Instance, Simulator
     from railgun_env.generators import sample_starts_goals
 
-    from .data.dataset import split_maps
     from .data.generate import map_for
-    from .data.presets import DatasetPreset
 
-    settings = json.loads((Path(dataset_root) / "settings.json").read_text())
-    preset = DatasetPreset.from_json(settings["preset"])
-    _, val_maps = split_maps(preset.num_maps, val_fraction)
-    if len(val_maps) == 0:
-        val_maps = np.arange(preset.num_maps)
+    settings, preset, val_maps = _validation_maps(dataset_root, val_fraction)
     csr, soc = [], []
     policy.model.eval()
     desc = "rollout check" if shield else "rollout check (unshielded)"
@@ -174,22 +180,14 @@ def lifelong_rollout_check(policy: RailgunPolicy, dataset_root: str, num_instanc
                            val_fraction: float = 0.1, steps: int = 128, progress: bool = False) -> dict:
     """Mean throughput of the shielded policy in lifelong episodes of ``steps`` steps on held-out maps of a
     lifelong dataset (goal streams as the dataset's, `railgun_policy.data.lifelong.lifelong_instance`)."""
-    import json
-
     from tqdm.auto import tqdm
 
     from railgun_env import Simulator
 
-    from .data.dataset import split_maps
     from .data.generate import map_for, map_kind_of
     from .data.lifelong import lifelong_instance
-    from .data.presets import DatasetPreset
 
-    settings = json.loads((Path(dataset_root) / "settings.json").read_text())
-    preset = DatasetPreset.from_json(settings["preset"])
-    _, val_maps = split_maps(preset.num_maps, val_fraction)
-    if len(val_maps) == 0:
-        val_maps = np.arange(preset.num_maps)
+    settings, preset, val_maps = _validation_maps(dataset_root, val_fraction)
     throughput = []
     policy.model.eval()
     for k in tqdm(range(num_instances), desc="lifelong rollout check", unit="episode", leave=False, disable=not progress):

@@ -365,13 +365,13 @@ def generate_dataset(
             raise DatasetError("a rival policy competes with the lifelong teacher: it needs a lifelong preset")
         from railgun_env.files import file_sha256
 
-        from ..policy import SHIPPED_NAMES, checkpoint_folder
+        from ..policy import checkpoint_folder, checkpoint_label
 
         folder = checkpoint_folder(rival).resolve()
         digest = file_sha256(folder / "model.safetensors")
         if digest is None:
             raise DatasetError(f"--rival {rival}: no model.safetensors in {folder}")
-        rival = rival if rival in SHIPPED_NAMES else str(folder)
+        rival = checkpoint_label(rival)
         settings["rival"] = {"path": rival, "sha256": digest}
     if preset.map_kind == "files":
         if grids is None or list(grids) != list(preset.map_names):

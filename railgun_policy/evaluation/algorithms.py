@@ -125,13 +125,13 @@ class AlgoConfig:
         when not 1); the `LifelongLaCAMConfig` fields (lacam-lifelong); ``ppo_model`` (ppo-decentralized)."""
         out: dict = {"algo_seed": self.seed}
         if algorithm in GUIDED:
-            out["checkpoint"] = checkpoint_label(self.checkpoint)
+            out["checkpoint"] = _checkpoint_label(self.checkpoint)
             out["precision"] = self.precision
             if self.symmetries != 1:
                 out["symmetries"] = self.symmetries
         if algorithm in LEARNED:
             shield = self.shield_of(algorithm)
-            out["checkpoint"] = checkpoint_label(self.checkpoint)
+            out["checkpoint"] = _checkpoint_label(self.checkpoint)
             out["precision"] = self.precision
             out.update(dataclasses.asdict(self.sampling.resolved(shield is not None)))
             if self.symmetries != 1:  # (not stored when off, so folders from before the option stay comparable)
@@ -294,12 +294,10 @@ def run_classical(instance: Instance, algorithm: str, mode: str, config: AlgoCon
 # ------------------------------------------------------------------------------------------ learned runs
 
 
-def checkpoint_label(checkpoint: str | None) -> str:
-    """How records name a checkpoint: ``"shipped"`` (None too) or ``"shipped-lifelong"`` for the packaged
-    weights, else the folder's resolved path."""
-    if checkpoint is None or str(checkpoint) in ("shipped", "shipped-lifelong"):
-        return str(checkpoint or "shipped")
-    return str(Path(checkpoint).resolve())
+def _checkpoint_label(checkpoint: str | None) -> str:
+    from ..policy import checkpoint_label  # (the learned algorithms' settings only: they load torch anyway)
+
+    return checkpoint_label(checkpoint)
 
 
 def load_policy(checkpoint: str | None, device: str | None = "cpu", precision: str = "fp32", symmetries: int = 1):
