@@ -146,8 +146,7 @@ class LifelongLaCAM:
         obstacles, store, w = sim.instance.grid.obstacles, sim.instance.distances, sim.width
         pibt = PIBTPolicy(seed)
         pos = sim.positions.astype(np.int64)
-        cells = pos[:, 0] * w + pos[:, 1]
-        fraction = initial_priorities(store.neighbour_costs(goal_cells, cells)[:, 0], pibt.rng)
+        fraction = initial_priorities(store.neighbour_costs(goal_cells, sim.cells)[:, 0], pibt.rng)
         pibt.continue_from(self._since_goal + fraction, goal_cells)
         out = np.empty((self.replan_every,) + pos.shape, dtype=np.int64)
         for s in range(self.replan_every):
