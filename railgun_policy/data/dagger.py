@@ -34,8 +34,8 @@ from railgun_env.files import file_sha256
 from railgun_env.generators import sample_starts_goals
 from railgun_env.instance import atomic_write_text
 
-from .generate import (DAGGER_FORMAT, MANIFEST_FILE, SETTINGS_FILE, DatasetError, _check_settings, map_for, scenario_seeds,
-                       shard_name)
+from .generate import (DAGGER_FORMAT, MANIFEST_FILE, SETTINGS_FILE, DatasetError, _check_settings, episodes_file, map_for,
+                       map_kind_of, scenario_seeds, shard_name)
 from .presets import DatasetPreset
 from .shards import Shard, Trajectory
 
@@ -155,11 +155,8 @@ def lifelong_dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed:
     at the states drawn by trouble (stalls, oscillations), the lifelong teacher's first joint action from a fresh
     plan there (`railgun_policy.planners.lifelong.LifelongLaCAM.first_action`, priorities from the steps since
     each agent's last goal), stored as partial one-step trajectories; returns the rollout statistics."""
-    from dataclasses import asdict as _asdict
-
     from railgun_policy.planners.lifelong import LifelongLaCAM
 
-    from .generate import map_kind_of
     from .lifelong import arrivals, lifelong_instance, lifelong_rollout
 
     grid = map_for(preset, map_index, source_seed)
@@ -176,7 +173,7 @@ def lifelong_dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed:
         score = trouble_scores(pos, goals, zero, zero)
         chosen = choose_states(score, cfg.states_per_episode, rng)
         since = steps_since_goal(goals)
-        teacher = LifelongLaCAM(**_asdict(preset.teacher()), seed=inst_seed)
+        teacher = LifelongLaCAM(**asdict(preset.teacher()), seed=inst_seed)
         replay = Simulator(inst, collision_system="soft", on_target="restart", max_episode_steps=steps)
         for t in range(int(chosen.max()) + 1 if len(chosen) else 0):
             if t in chosen:
@@ -194,7 +191,7 @@ def lifelong_dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed:
 def _write_round_shard(cfg: DaggerConfig, grid, map_index: int, trajs: list[Trajectory], episodes: list[dict]) -> dict:
     out = Path(cfg.out)
     stats = {"map_index": map_index, "episodes": episodes}
-    atomic_write_text(out / (shard_name(map_index)[:-4] + ".json"), json.dumps(stats) + "\n")
+    atomic_write_text(episodes_file(out, map_index), json.dumps(stats) + "\n")
     Shard(grid, trajs).save(out / shard_name(map_index))  # the shard last: its presence marks the map done
     return stats
 
@@ -293,7 +290,7 @@ def write_dagger_manifest(out: Path, settings: dict, maps: list[int], elapsed: f
             totals["solved"] += int(t.solved)
             totals["samples"] += t.horizon
             totals["agent_samples"] += t.horizon * t.num_agents
-        stats = json.loads((out / (shard_name(m)[:-4] + ".json")).read_text())
+        stats = json.loads(episodes_file(out, m).read_text())
         for ep in stats["episodes"]:
             r = rollouts["shielded" if ep["shield"] else "unshielded"]
             r["episodes"] += 1
