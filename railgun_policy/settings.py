@@ -3,6 +3,7 @@
 - `ShieldConfig`: the CS-PIBT shield of the learned policy (`RailgunPolicy.episode`).
 - `SamplingConfig`: how the learned policy turns probabilities into actions or preference orders.
 - `LifelongLaCAMConfig`: the windowed re-planning of the lifelong teacher ``lacam-lifelong``.
+- `WindowLNSConfig`: ``pibt-lns``, a PIBT window refined by LNS, re-planned on a rolling horizon.
 
 Settings fields are declared with `setting(default, help, ...)`; `add_arguments(parser, cls)` adds one flag
 per field of a settings dataclass (the flag's type from the field's, help text, choices and flag name from
@@ -146,6 +147,41 @@ class LifelongLaCAMConfig:
         _check_int(self, "replan_node_limit", minimum=1)
         _check_int(self, "replan_refine_turns", minimum=0)
         _check_float(self, "replan_time_limit", exclusive_minimum=0.0)
+
+
+@dataclass(frozen=True)
+class WindowLNSConfig:
+    """``pibt-lns`` (`railgun_policy.planners.lifelong.WindowLNS`): rolling-horizon planning for lifelong MAPF.
+    Every ``lns_replan_every`` steps PIBT is rolled out ``lns_window`` steps toward the current goals, the window
+    is refined by ``lns_rounds`` LNS re-plans of ``lns_subset`` agents (windowed space-time A*: an agent's cost
+    is its arrival step, or the window plus its distance left at the window's end), and its first
+    ``lns_replan_every`` steps are executed. Budgets are counts, so episodes are deterministic for a seed."""
+
+    lns_window: int = setting(16, "pibt-lns: planning window (steps)")
+    lns_replan_every: int = setting(1, "pibt-lns: steps of each refined window executed before the next re-plan")
+    lns_rounds: int = setting(64, "pibt-lns: LNS re-plans per window (0: the PIBT window as it is)")
+    lns_subset: int = setting(8, "pibt-lns: agents re-planned per LNS round")
+    lns_expansions: int = setting(4000, "pibt-lns: space-time A* states expanded per agent before a round is given up")
+    lns_warm_start: bool = setting(True,
+        "pibt-lns: refine the previous window (shifted, extended by PIBT) instead of a fresh PIBT window when it "
+        "is cheaper")
+
+    def __post_init__(self) -> None:
+        _check_int(self, "lns_window", minimum=1)
+        _check_int(self, "lns_replan_every", minimum=1)
+        _check_int(self, "lns_rounds", minimum=0)
+        _check_int(self, "lns_subset", minimum=1)
+        _check_int(self, "lns_expansions", minimum=1)
+        _check_bool(self, "lns_warm_start")
+        if self.lns_replan_every > self.lns_window:
+            raise SettingsError(f"lns_replan_every ({self.lns_replan_every}) must not exceed lns_window "
+                                f"({self.lns_window})")
+
+    def policy_arguments(self) -> dict:
+        """The keyword arguments of `railgun_policy.planners.lifelong.WindowLNS` (less ``seed``)."""
+        return {"window": self.lns_window, "replan_every": self.lns_replan_every, "lns_rounds": self.lns_rounds,
+                "subset_size": self.lns_subset, "max_expansions": self.lns_expansions,
+                "warm_start": self.lns_warm_start}
 
 
 def check_choices(obj: Any, error: type[ValueError] = SettingsError) -> None:

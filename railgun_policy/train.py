@@ -33,6 +33,7 @@ from railgun_env.files import atomic_write
 
 from .data.dataset import ExpertDataset
 from .data.generate import DatasetError
+from .data.presets import LIFELONG_TEACHERS
 from .policy import CheckpointError, RailgunPolicy
 from .settings import add_arguments as add_settings_arguments
 from .settings import from_arguments, setting
@@ -230,7 +231,7 @@ def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
         raise DatasetError(f"{cfg.data}: the training maps hold no solved instance (no sample to train on); "
                            "generate the data with a larger expert budget")
     fs = train_ds.feature_set
-    lifelong_data = train_ds.manifest.get("expert", {}).get("algo") == "lacam-lifelong"
+    lifelong_data = train_ds.manifest.get("expert", {}).get("algo") in LIFELONG_TEACHERS
     if len(val_ds) == 0 and rank == 0:
         print(f"railgun train: no validation maps (the split is by map, and {cfg.data} has "
               f"{len(train_ds.manifest['shards'])}): val_acc is not measured and OUT/best is the last epoch",

@@ -14,7 +14,7 @@ from railgun_env.distance import DistanceStore
 from railgun_policy.evaluation import results, runner
 from railgun_policy.evaluation.algorithms import AlgoConfig
 from railgun_policy.planners.lifelong import LifelongLaCAM, distinct_goals
-from railgun_policy.settings import LifelongLaCAMConfig, SettingsError
+from railgun_policy.settings import LifelongLaCAMConfig, SettingsError, WindowLNSConfig
 
 
 # hand-worked cases need every re-plan to find its plan: a time limit the first plan's compilation cannot reach
@@ -175,6 +175,23 @@ def test_settings_are_validated():
         LifelongLaCAM(replan_every=0)
     # the planner's defaults are the settings' defaults
     assert vars(LifelongLaCAM()).items() >= dataclasses.asdict(LifelongLaCAMConfig()).items()
+
+
+def test_pibt_lns_eval_throughput_as_worked_by_hand(tmp_path):
+    """``railgun eval --mode lmapf --algos pibt-lns`` on the corridor below (goals at its ends: one every 3
+    steps, 8 steps -> 2 goals), its settings in each line."""
+    root = tmp_path / "suite"
+    (root / "lmapf").mkdir(parents=True)
+    (root / "maps.json").write_text(json.dumps({"line": ["...."]}))
+    seq = [[0, 3] if j % 2 == 0 else [0, 0] for j in range(8)]
+    line = {"set": "01-random", "map_name": "line", "num_agents": 1, "seed": 0, "max_episode_steps": 8,
+            "starts": [[0, 0]], "goals": [[0, 3]], "goal_sequences": [seq]}
+    (root / "lmapf" / "01-random.jsonl").write_text(json.dumps(line) + "\n")
+    config = AlgoConfig(window_lns=WindowLNSConfig(lns_window=4, lns_rounds=2))
+    runner.evaluate([root], ["pibt-lns"], "lmapf", tmp_path / "out", config, progress=False)
+    (r,) = results.read_results(tmp_path / "out" / results.RESULTS_FILE)
+    assert r["algorithm"] == "pibt-lns" and r["avg_throughput"] == 2 / 8 and r["a_collisions"] == 0
+    assert r["lns_window"] == 4 and r["lns_rounds"] == 2 and r["lns_replan_every"] == 1
 
 
 def test_eval_lines_resumable_and_settings_stored(tmp_path):

@@ -3,6 +3,7 @@ their storage, checked against hand-worked cells, the simulator's own rules and 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -48,8 +49,13 @@ def test_lifelong_instance_goals_come_from_the_pool_and_never_sit_on_the_start()
     assert all((labels[seq[:, 0], seq[:, 1]] == comp).all() for seq in inst.goal_sequences)
 
 
-def test_teacher_episode_labels_replay_to_the_episode_under_strict_rules():
-    preset = get_preset("tiny-lifelong", episode_steps=24, label_stride=1)
+LNS_TEACHER = {"teacher_algo": "pibt-lns", "expert_options": {"lns_window": 6, "lns_rounds": 8, "lns_subset": 4}}
+"""A small pibt-lns teacher for the tiny-lifelong preset."""
+
+
+@pytest.mark.parametrize("teacher", [{}, LNS_TEACHER], ids=["lacam-lifelong", "pibt-lns"])
+def test_teacher_episode_labels_replay_to_the_episode_under_strict_rules(teacher):
+    preset = get_preset("tiny-lifelong", episode_steps=24, label_stride=1, **teacher)
     grid = warehouse_grid(shelf_rows=3, shelves_per_row=2, shelf_length=4, aisle_rows=2, side_width=2)
     inst = lifelong_instance(grid, "warehouse", 12, seed=3, steps=24)
     trajs, stats = teacher_episode(inst, preset, seed=3)
@@ -81,11 +87,13 @@ def test_label_stride_keeps_every_kth_state():
         np.testing.assert_array_equal(traj.actions, full[3 * k].actions)
 
 
-def test_lifelong_dataset_end_to_end_and_resumable(tmp_path):
-    preset = get_preset("tiny-lifelong")
+@pytest.mark.parametrize("teacher", [{}, LNS_TEACHER], ids=["lacam-lifelong", "pibt-lns"])
+def test_lifelong_dataset_end_to_end_and_resumable(tmp_path, teacher):
+    preset = get_preset("tiny-lifelong", **teacher)
     out = tmp_path / "ll"
     manifest = generate_dataset(preset, out, workers=1, progress=False)
-    assert manifest["expert"]["algo"] == "lacam-lifelong"
+    assert manifest["expert"]["algo"] == preset.teacher_algo
+    assert manifest["expert"]["options"] == dataclasses.asdict(preset.teacher())
     steps = preset.episode_steps // preset.label_stride
     assert manifest["totals"]["samples"] == preset.num_maps * preset.instances_per_map * steps
     episodes = [ep for m in range(preset.num_maps)
@@ -126,10 +134,13 @@ def test_partial_trajectories_need_not_end_on_their_goals_but_solved_ones_must(t
         Shard.load(tmp_path / "b.npz")
 
 
-@pytest.mark.parametrize("options, problem", [({"replan_evry": 4}, "replan_evry"), ({"replan_every": 0}, "replan_every")])
-def test_lifelong_preset_refuses_unknown_or_bad_teacher_options(options, problem):
+@pytest.mark.parametrize("algo, options, problem", [
+    ("lacam-lifelong", {"replan_evry": 4}, "replan_evry"), ("lacam-lifelong", {"replan_every": 0}, "replan_every"),
+    ("pibt-lns", {"replan_every": 4}, "WindowLNSConfig"), ("pibt-lns", {"lns_window": 0}, "lns_window"),
+    ("pibt-lns", {"lns_window": 2, "lns_replan_every": 3}, "must not exceed"), ("pibt-lnss", {}, "teacher_algo")])
+def test_lifelong_preset_refuses_unknown_or_bad_teacher_options(algo, options, problem):
     with pytest.raises(ValueError, match=problem):
-        get_preset("tiny-lifelong", expert_options=options)
+        get_preset("tiny-lifelong", teacher_algo=algo, expert_options=options)
     with pytest.raises(ValueError, match="mode"):
         get_preset("tiny-lifelong", mode="lifelng")
 
@@ -149,16 +160,18 @@ def test_training_on_lifelong_labels_logs_a_lifelong_throughput_check(tmp_path):
     assert "rollout_CSR" in row and "rollout_CSR_unshielded" in row
 
 
-def test_first_action_of_a_fresh_plan_in_a_hand_worked_corridor():
+@pytest.mark.parametrize("algo", ["lacam-lifelong", "pibt-lns"])
+def test_first_action_of_a_fresh_plan_in_a_hand_worked_corridor(algo):
     """A 1x6 corridor, agent 0 at column 0 heading for column 5, agent 1 at column 2 heading for column 4: the
     teacher's plan from this state moves both right at once (following is allowed)."""
     from railgun_env import Instance
-    from railgun_policy.planners.lifelong import LifelongLaCAM
+    from railgun_policy.planners.lifelong import LifelongLaCAM, WindowLNS
 
     grid = load_map(["......"])
     inst = Instance(grid, [[0, 0], [0, 2]], [[0, 5], [0, 4]], goal_sequences=[[[0, 5], [0, 0]], [[0, 4], [0, 1]]])
     sim = Simulator(inst, on_target="restart", max_episode_steps=8)
-    teacher = LifelongLaCAM(replan_node_limit=500, replan_refine_turns=2)
+    teacher = LifelongLaCAM(replan_node_limit=500, replan_refine_turns=2) if algo == "lacam-lifelong" else \
+        WindowLNS(window=4, lns_rounds=4)
     assert teacher.first_action(sim, np.array([3, 0])).tolist() == [4, 4]
     with pytest.raises(ValueError, match="shape"):
         teacher.first_action(sim, np.array([1, 2, 3]))

@@ -153,11 +153,9 @@ def _episode_draws(cfg: DaggerConfig, preset: DatasetPreset, source_seed: int, m
 def lifelong_dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed: int, map_index: int, policy) -> dict:
     """The lifelong round of one map: the policy's lifelong episodes (alternately shielded and unshielded);
     at the states drawn by trouble (stalls, oscillations), the lifelong teacher's first joint action from a fresh
-    plan there (`railgun_policy.planners.lifelong.LifelongLaCAM.first_action`, priorities from the steps since
-    each agent's last goal), stored as partial one-step trajectories; returns the rollout statistics."""
-    from railgun_policy.planners.lifelong import LifelongLaCAM
-
-    from .lifelong import arrivals, lifelong_instance, lifelong_rollout
+    plan there (the preset's teacher's ``first_action``, priorities from the steps since each agent's last
+    goal), stored as partial one-step trajectories; returns the rollout statistics."""
+    from .lifelong import arrivals, lifelong_instance, lifelong_rollout, make_teacher
 
     grid = map_for(preset, map_index, source_seed)
     kind = map_kind_of(preset, map_index, source_seed)
@@ -173,7 +171,7 @@ def lifelong_dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed:
         score = trouble_scores(pos, goals, zero, zero)
         chosen = choose_states(score, cfg.states_per_episode, rng)
         since = steps_since_goal(goals)
-        teacher = LifelongLaCAM(**asdict(preset.teacher()), seed=inst_seed)
+        teacher = make_teacher(preset, inst_seed)
         replay = Simulator(inst, collision_system="soft", on_target="restart", max_episode_steps=steps)
         for t in range(int(chosen.max()) + 1 if len(chosen) else 0):
             if t in chosen:

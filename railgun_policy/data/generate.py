@@ -355,7 +355,7 @@ def generate_dataset(
     if preset.mode == "lifelong":
         from dataclasses import asdict
 
-        expert = {"algo": "lacam-lifelong", "options": asdict(preset.teacher()), "deterministic": preset.deterministic}
+        expert = {"algo": preset.teacher_algo, "options": asdict(preset.teacher()), "deterministic": preset.deterministic}
     else:
         expert = {"algo": "lacam*", "node_limit": preset.node_limit, "options": preset.expert_options,
                   "time_limit": preset.time_limit, "deterministic": preset.deterministic}

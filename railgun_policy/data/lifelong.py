@@ -3,9 +3,9 @@
 A lifelong preset (``DatasetPreset(mode="lifelong")``) turns every scenario of a map into one episode under
 POGEMA's lifelong rule (``on_target="restart"``, soft collisions): starts as ``railgun data generate`` draws
 them, goal streams as POGEMA's (each next goal uniform over the agent's connected component; on warehouse-like
-maps over the cells beside the shelves, `railgun_env.generators.shelf_side_cells`). The teacher
-``lacam-lifelong`` (`railgun_policy.planners.lifelong.LifelongLaCAM`) drives the episode, and every
-``label_stride``-th state is stored with the teacher's joint action there.
+maps over the cells beside the shelves, `railgun_env.generators.shelf_side_cells`). The preset's teacher
+(``lacam-lifelong`` or ``pibt-lns``, `make_teacher`) drives the episode, and every ``label_stride``-th state is
+stored with the teacher's joint action there.
 
 Storage is the ordinary shard format (`railgun_policy.data.shards`), one trajectory per labelled state:
 ``starts`` are the agents' positions, ``goals`` their current goals (lifelong goals may be shared),
@@ -114,12 +114,21 @@ def labelled_states(instance: Instance, positions: np.ndarray, goals: np.ndarray
             for t in range(0, len(actions), stride)]
 
 
+def make_teacher(preset: DatasetPreset, seed: int):
+    """A lifelong preset's teacher, seeded: `railgun_policy.planners.lifelong.LifelongLaCAM` or `WindowLNS`
+    (``preset.teacher_algo``), with the preset's settings."""
+    from railgun_policy.planners.lifelong import LifelongLaCAM, WindowLNS
+
+    config = preset.teacher()
+    if preset.teacher_algo == "pibt-lns":
+        return WindowLNS(**config.policy_arguments(), seed=seed)
+    return LifelongLaCAM(**asdict(config), seed=seed)
+
+
 def teacher_episode(instance: Instance, preset: DatasetPreset, seed: int) -> tuple[list[Trajectory], dict]:
     """Run the teacher on ``instance`` for the preset's ``episode_steps``; returns the labelled states (every
     ``label_stride``-th, from step 0) and the episode's statistics."""
-    from railgun_policy.planners.lifelong import LifelongLaCAM
-
-    teacher = LifelongLaCAM(**asdict(preset.teacher()), seed=seed)
+    teacher = make_teacher(preset, seed)
     t0 = time.perf_counter()
     pos, goals, acts, seconds = run_lifelong(teacher.act, instance, preset.episode_steps)
     trajs = labelled_states(instance, pos, goals, acts, preset.label_stride, seed, seconds)

@@ -7,6 +7,17 @@ import math
 from dataclasses import asdict, dataclass, field
 
 
+LIFELONG_TEACHERS = ("lacam-lifelong", "pibt-lns")
+"""The algorithms that can drive a lifelong preset's episodes (``DatasetPreset.teacher_algo``)."""
+
+
+def _teacher_config(algo: str) -> type:
+    """The settings dataclass of lifelong teacher ``algo``."""
+    from ..settings import LifelongLaCAMConfig, WindowLNSConfig
+
+    return WindowLNSConfig if algo == "pibt-lns" else LifelongLaCAMConfig
+
+
 @dataclass(frozen=True)
 class DatasetPreset:
     """A recipe for an expert dataset.
@@ -36,10 +47,12 @@ class DatasetPreset:
 
     ``mode="lifelong"``: every scenario is a lifelong episode of ``episode_steps`` steps (POGEMA's goal
     streams: each next goal uniform over the agent's component, on warehouse-like maps over the cells beside the
-    shelves) driven by the lifelong teacher (`railgun_policy.planners.lifelong.LifelongLaCAM`, its
-    `railgun_policy.settings.LifelongLaCAMConfig` fields in ``expert_options``; ``node_limit`` and
-    ``time_limit`` are the one-shot expert's and unused), and every ``label_stride``-th state is stored with
-    the teacher's next joint action (`railgun_policy.data.lifelong`).
+    shelves) driven by the lifelong teacher ``teacher_algo`` (`LIFELONG_TEACHERS`: ``lacam-lifelong``,
+    `railgun_policy.planners.lifelong.LifelongLaCAM`, its `railgun_policy.settings.LifelongLaCAMConfig` fields in
+    ``expert_options``; or ``pibt-lns``, `railgun_policy.planners.lifelong.WindowLNS`, its
+    `railgun_policy.settings.WindowLNSConfig` fields; ``node_limit`` and ``time_limit`` are the one-shot
+    expert's and unused), and every ``label_stride``-th state is stored with the teacher's next joint action
+    (`railgun_policy.data.lifelong`).
     """
 
     name: str
@@ -65,6 +78,7 @@ class DatasetPreset:
     mode: str = "mapf"
     episode_steps: int = 256
     label_stride: int = 1
+    teacher_algo: str = "lacam-lifelong"
 
     def __post_init__(self) -> None:
         problems = []
@@ -100,12 +114,14 @@ class DatasetPreset:
         if self.mode not in MODES:
             problems.append(f"mode must be one of {MODES}, got {self.mode!r}")
         elif self.mode == "lifelong":
-            from ..settings import LifelongLaCAMConfig
-
-            try:
-                LifelongLaCAMConfig(**self.expert_options)
-            except (TypeError, ValueError) as exc:
-                problems.append(f"a lifelong preset's expert_options are LifelongLaCAMConfig fields: {exc}")
+            if self.teacher_algo not in LIFELONG_TEACHERS:
+                problems.append(f"teacher_algo must be one of {LIFELONG_TEACHERS}, got {self.teacher_algo!r}")
+            else:
+                config = _teacher_config(self.teacher_algo)
+                try:
+                    config(**self.expert_options)
+                except (TypeError, ValueError) as exc:
+                    problems.append(f"a lifelong preset's expert_options are {config.__name__} fields: {exc}")
         whole("max_horizon", 1)
         if self.node_limit is not None:
             whole("node_limit", 1)
@@ -128,18 +144,17 @@ class DatasetPreset:
     @property
     def deterministic(self) -> bool:
         """Whether the expert's budget is a node count (so a seed fixes the whole dataset)."""
-        if self.mode == "lifelong":  # node and turn budgets per re-plan; its time limit is the safety net
-            return self.teacher().replan_time_limit >= 5.0
+        if self.mode == "lifelong":  # node and turn budgets per re-plan; lacam-lifelong's time limit is the safety net
+            return self.teacher_algo == "pibt-lns" or self.teacher().replan_time_limit >= 5.0
         budgeted = self.node_limit is not None or self.expert_options.get("refine_turns") is not None
         return budgeted and self.time_limit >= 5.0
 
     def teacher(self):
-        """The lifelong teacher's settings (`railgun_policy.settings.LifelongLaCAMConfig`) of a lifelong preset."""
-        from ..settings import LifelongLaCAMConfig
-
+        """The lifelong teacher's settings of a lifelong preset: a `railgun_policy.settings.LifelongLaCAMConfig`
+        (``teacher_algo="lacam-lifelong"``) or `railgun_policy.settings.WindowLNSConfig` (``"pibt-lns"``)."""
         if self.mode != "lifelong":
             raise ValueError(f"dataset preset {self.name!r} is a {self.mode} preset: its expert is LaCAM*, not the lifelong teacher")
-        return LifelongLaCAMConfig(**self.expert_options)
+        return _teacher_config(self.teacher_algo)(**self.expert_options)
 
     @property
     def instances_per_map(self) -> int:
@@ -256,6 +271,23 @@ PRESETS: dict[str, DatasetPreset] = {
         description="400 maps 17-48 cells a side (warehouse-like with goals beside the shelves, random, mazes), "
                     "3-18% of the free cells as agents (at most 192); lifelong episodes of 256 steps driven by "
                     "lacam-lifelong (its defaults, a 10 s safety net per re-plan), every 2nd state labelled",
+    ),
+    "lifelong-lns": DatasetPreset(
+        name="lifelong-lns",
+        mode="lifelong",
+        teacher_algo="pibt-lns",
+        map_kind="mix",
+        map_mix=(("warehouse", 2.0), ("random", 1.0), ("maze", 1.0)),
+        size_range=(17, 48),
+        num_maps=400,
+        agent_densities=((0.03, 1), (0.08, 1), (0.13, 1), (0.18, 1)),
+        max_agents=192,
+        episode_steps=256,
+        label_stride=2,
+        expert_options={},
+        description="the lifelong preset's maps and scenarios (400 maps 17-48 cells a side: warehouse-like, random, "
+                    "mazes; 3-18% of the free cells as agents, at most 192; 256-step episodes), driven by pibt-lns "
+                    "(its defaults), every 2nd state labelled",
     ),
     "tiny-lifelong": DatasetPreset(
         name="tiny-lifelong",

@@ -23,6 +23,9 @@ Algorithms (`ALGORITHMS`):
 - ``lacam-lifelong``: the lifelong teacher, LaCAM re-planned every k steps toward the current goals
   (`railgun_policy.planners.lifelong.LifelongLaCAM`, settings `railgun_policy.settings.LifelongLaCAMConfig`);
   collision-free, in both modes.
+- ``pibt-lns``: rolling-horizon planning, a PIBT window refined by windowed LNS and re-planned every step
+  (`railgun_policy.planners.lifelong.WindowLNS`, settings `railgun_policy.settings.WindowLNSConfig`);
+  collision-free, in both modes (built for lifelong runs).
 - ``greedy``: each agent steps along its shortest path, ignoring the others (`GreedyPolicy`).
 
 The learned policy runs many episodes in lock-step: at every step the features of all running episodes of
@@ -46,10 +49,10 @@ import numpy as np
 from railgun_env import Instance, Simulator
 
 from ..policy import PRECISIONS, SYMMETRY_ENSEMBLES
-from ..settings import LifelongLaCAMConfig, SamplingConfig, ShieldConfig, check_choices, setting
+from ..settings import LifelongLaCAMConfig, SamplingConfig, ShieldConfig, WindowLNSConfig, check_choices, setting
 
-ALGORITHMS = ("railgun-shield", "railgun", "pibt", "pibt-aside", "lacam", "railgun-lacam", "lacam-lifelong", "greedy",
-              "ppo-decentralized")
+ALGORITHMS = ("railgun-shield", "railgun", "pibt", "pibt-aside", "lacam", "railgun-lacam", "lacam-lifelong", "pibt-lns",
+              "greedy", "ppo-decentralized")
 LEARNED = ("railgun-shield", "railgun")
 """Step-wise learned policies: episodes batched in lock-step (`run_learned`)."""
 GUIDED = ("railgun-lacam",)
@@ -101,6 +104,7 @@ class AlgoConfig:
     sampling: SamplingConfig = SamplingConfig()
     shield: ShieldConfig = ShieldConfig()
     lifelong: LifelongLaCAMConfig = LifelongLaCAMConfig()
+    window_lns: WindowLNSConfig = WindowLNSConfig()
 
     def __post_init__(self) -> None:
         check_choices(self, AlgorithmError)
@@ -112,6 +116,8 @@ class AlgoConfig:
             raise AlgorithmError("sampling and shield must be a SamplingConfig and a ShieldConfig")
         if not isinstance(self.lifelong, LifelongLaCAMConfig):
             raise AlgorithmError("lifelong must be a LifelongLaCAMConfig")
+        if not isinstance(self.window_lns, WindowLNSConfig):
+            raise AlgorithmError("window_lns must be a WindowLNSConfig")
 
     def shield_of(self, algorithm: str) -> ShieldConfig | None:
         """The shield ``algorithm`` runs with (None: unshielded)."""
@@ -122,7 +128,8 @@ class AlgoConfig:
         learned: ``checkpoint`` (``"shipped"`` for the packaged weights), ``precision``, the resolved
         `SamplingConfig` fields, ``symmetries`` (when not 1) and, shielded, the `ShieldConfig` fields;
         ``lacam_time`` (lacam, railgun-lacam; railgun-lacam also ``checkpoint``, ``precision``, ``symmetries``
-        when not 1); the `LifelongLaCAMConfig` fields (lacam-lifelong); ``ppo_model`` (ppo-decentralized)."""
+        when not 1); the `LifelongLaCAMConfig` fields (lacam-lifelong); the `WindowLNSConfig` fields (pibt-lns);
+        ``ppo_model`` (ppo-decentralized)."""
         out: dict = {"algo_seed": self.seed}
         if algorithm in GUIDED:
             out["checkpoint"] = _checkpoint_label(self.checkpoint)
@@ -142,6 +149,8 @@ class AlgoConfig:
             out["lacam_time"] = self.lacam_time
         if algorithm == "lacam-lifelong":
             out.update(dataclasses.asdict(self.lifelong))
+        if algorithm == "pibt-lns":
+            out.update(dataclasses.asdict(self.window_lns))
         if algorithm == "ppo-decentralized":
             out["ppo_model"] = str(Path(self.ppo_model).resolve()) if self.ppo_model else None
         return out
@@ -263,7 +272,8 @@ def run_lacam(instance: Instance, mode: str, time_limit: float, seed: int = 0, p
 
 def run_classical(instance: Instance, algorithm: str, mode: str, config: AlgoConfig,
                   on_paths: PathsHook | None = None) -> dict:
-    """One episode of ``pibt``, ``pibt-aside``, ``greedy``, ``lacam``, ``lacam-lifelong`` or ``ppo-decentralized``."""
+    """One episode of ``pibt``, ``pibt-aside``, ``greedy``, ``lacam``, ``lacam-lifelong``, ``pibt-lns`` or
+    ``ppo-decentralized``."""
     if algorithm == "lacam":
         return run_lacam(instance, mode, config.lacam_time, config.seed, on_paths=on_paths)
     if algorithm in ("pibt", "pibt-aside"):
@@ -277,6 +287,11 @@ def run_classical(instance: Instance, algorithm: str, mode: str, config: AlgoCon
         return run_stepwise(instance, LifelongLaCAM(**dataclasses.asdict(config.lifelong), seed=config.seed), algorithm,
                             mode, config.seed,
                             on_paths)
+    if algorithm == "pibt-lns":
+        from ..planners.lifelong import WindowLNS
+
+        return run_stepwise(instance, WindowLNS(**config.window_lns.policy_arguments(), seed=config.seed), algorithm,
+                            mode, config.seed, on_paths)
     if algorithm == "greedy":
         from railgun_env.baselines import GreedyPolicy
 

@@ -1,4 +1,5 @@
-"""The lifelong teacher: LaCAM re-planned on a rolling horizon (RHCR-like), as a step-wise policy.
+"""Rolling-horizon planners for lifelong MAPF, as step-wise policies: `LifelongLaCAM` (``lacam-lifelong``) and
+`WindowLNS` (``pibt-lns``).
 
 Every ``replan_every`` steps `LifelongLaCAM` builds a one-shot instance of the
 current positions and the simulator's current goals, plans it with `LaCAM` under a node / turn budget, and
@@ -10,6 +11,12 @@ the nearest cells no goal claims (`distinct_goals`). A re-plan that finds no pla
 that one step to PIBT (`PIBTPolicy`), and the next step re-plans. With ``window_check`` each re-plan also rolls
 PIBT out over the window and executes whichever makes more progress in it (`window_progress`; measured myopic in
 warehouses, so off by default). `LifelongLaCAM.first_action` labels a state another policy reached.
+
+`WindowLNS` plans a short window instead of whole paths: every step PIBT is rolled out for the window
+(`pibt_window`), LNS re-plans groups of agents in it with windowed space-time A* (`lns.LNSRefiner` with
+``windowed=True``: an agent's cost is its arrival step, or the window plus its distance left at the window's
+end), and the first step is executed; the previous window, shifted and extended by PIBT, is refined instead when
+it is the cheaper start. Its ``first_action`` labels other policies' states the same way.
 """
 
 from __future__ import annotations
@@ -143,17 +150,10 @@ class LifelongLaCAM:
         """``(k, N, 2)``: the positions of ``replan_every`` PIBT steps from the current state toward the flat
         ``goal_cells`` (held fixed; priorities from the steps since each agent's last goal with a distance-ordered
         fraction, as the plans' roots, seeded tie-break)."""
-        obstacles, store, w = sim.instance.grid.obstacles, sim.instance.distances, sim.width
-        pibt = PIBTPolicy(seed)
-        pos = sim.positions.astype(np.int64)
-        fraction = initial_priorities(store.neighbour_costs(goal_cells, sim.cells)[:, 0], pibt.rng)
-        pibt.continue_from(self._since_goal + fraction, goal_cells)
-        out = np.empty((self.replan_every,) + pos.shape, dtype=np.int64)
-        for s in range(self.replan_every):
-            moves = pibt.act_cells(obstacles, pos[:, 0] * w + pos[:, 1], goal_cells, store)
-            pos = pos + MOVES[moves]
-            out[s] = pos
-        return out
+        w = sim.width
+        cells = pibt_window(sim.instance.grid.obstacles, sim.instance.distances, sim.cells, goal_cells, self._since_goal,
+                            self.replan_every, seed)
+        return np.stack([cells // w, cells % w], axis=2)
 
     def act(self, sim) -> np.ndarray:
         """Joint action ``(N,)`` int64 for the simulator's current state."""
@@ -242,3 +242,135 @@ class LifelongLaCAM:
             reached = goal_cells != self._goals_seen
             self._since_goal = np.where(reached, 0, self._since_goal + 1)
         self._goals_seen = goal_cells.copy()
+
+
+def pibt_window(obstacles: np.ndarray, store: DistanceStore, cells: np.ndarray, goal_cells: np.ndarray,
+                since_goal: np.ndarray, steps: int, seed: int) -> np.ndarray:
+    """``(steps, N)`` int64 flat cells: ``steps`` PIBT steps from flat ``cells`` toward the flat ``goal_cells``
+    (held fixed). Priorities: the steps since each agent's last goal ``since_goal`` plus a fraction ordered by
+    distance (as step-wise PIBT's), seeded tie-break; the window is collision-free."""
+    pibt = PIBTPolicy(seed)
+    w = obstacles.shape[1]
+    cur = np.asarray(cells, dtype=np.int64)
+    fraction = initial_priorities(store.neighbour_costs(goal_cells, cur)[:, 0], pibt.rng)
+    pibt.continue_from(np.asarray(since_goal, dtype=np.float64) + fraction, goal_cells)
+    out = np.empty((steps, len(cur)), dtype=np.int64)
+    for s in range(steps):
+        moves = pibt.act_cells(obstacles, cur, goal_cells, store)
+        cur = cur + MOVES[moves, 0] * w + MOVES[moves, 1]
+        out[s] = cur
+    return out
+
+
+class WindowLNS:
+    """Rolling-horizon planning for lifelong MAPF: a PIBT window refined by LNS, ``act(sim) -> (N,)``.
+
+    Every ``replan_every`` steps: roll PIBT out ``window`` steps toward the current goals, then run
+    ``lns_rounds`` neighbourhood re-plans (`lns.LNSRefiner` with ``windowed=True``: ``subset_size`` agents
+    re-planned by space-time A* against the others, kept when the summed windowed cost does not grow; an
+    agent's cost is its arrival step, or the window plus its distance left at the window's end), and execute
+    the first ``replan_every`` steps. With ``warm_start`` the previous window, shifted and extended by PIBT, is
+    refined instead when it is cheaper than the fresh PIBT window (so improvements carry over). Conflicts are
+    resolved inside the window only, as in RHCR; every executed step is collision-free. An agent that reaches
+    its goal stays on it in the plan until the next re-plan hands it the next goal. Deterministic for a seed.
+    """
+
+    name = "pibt-lns"
+
+    def __init__(self, window: int = 16, replan_every: int = 1, lns_rounds: int = 64, subset_size: int = 8,
+                 max_expansions: int = 4000, warm_start: bool = True, seed: int = 0) -> None:
+        for name, value, low in (("window", window, 1), ("replan_every", replan_every, 1), ("lns_rounds", lns_rounds, 0),
+                                 ("subset_size", subset_size, 1), ("max_expansions", max_expansions, 1)):
+            if int(value) != value or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        if replan_every > window:
+            raise ValueError(f"replan_every ({replan_every}) must not exceed the window ({window})")
+        self.window, self.replan_every, self.lns_rounds = int(window), int(replan_every), int(lns_rounds)
+        self.subset_size, self.max_expansions, self.warm_start = int(subset_size), int(max_expansions), bool(warm_start)
+        self.seed = seed
+        self._nbr: tuple[np.ndarray, np.ndarray] | None = None
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the plan and start a new episode (from ``seed`` if given)."""
+        if seed is not None:
+            self.seed = seed
+        self._plan: np.ndarray | None = None  # (window+1, N) flat cells, row 0 = the state it was made at
+        self._next = 0
+        self._replans = 0
+        self._since_goal: np.ndarray | None = None
+        self._goals_seen: np.ndarray | None = None
+        self.stats = {"replans": 0, "lns_rounds": 0, "lns_kept": 0, "warm": 0, "cost_pibt": 0, "cost_refined": 0}
+
+    def _neighbors(self, obstacles: np.ndarray) -> np.ndarray:
+        if self._nbr is None or self._nbr[0] is not obstacles:
+            self._nbr = (obstacles, neighbor_table(obstacles))
+        return self._nbr[1]
+
+    def _count_steps_since_goal(self, goal_cells: np.ndarray) -> None:
+        if self._since_goal is None or len(self._since_goal) != len(goal_cells):
+            self._since_goal = np.zeros(len(goal_cells), dtype=np.int64)
+        else:
+            self._since_goal = np.where(goal_cells != self._goals_seen, 0, self._since_goal + 1)
+        self._goals_seen = np.asarray(goal_cells).copy()
+
+    def _replan(self, sim) -> None:
+        from .lns import LNSRefiner
+
+        obstacles, store = sim.instance.grid.obstacles, sim.instance.distances
+        nbr = self._neighbors(obstacles)
+        cells = np.asarray(sim.cells, dtype=np.int64)
+        goal_cells = np.asarray(sim.goal_cells, dtype=np.int64)
+        seed = int(np.random.SeedSequence([int(self.seed) & 0xFFFFFFFF, self._replans]).generate_state(1)[0])
+        self._replans += 1
+        self.stats["replans"] += 1
+        h, w = obstacles.shape
+        dist = np.ascontiguousarray(store.fields(np.stack([goal_cells // w, goal_cells % w], axis=1)).reshape(len(cells), h * w))
+        fresh = np.concatenate([cells[None], pibt_window(obstacles, store, cells, goal_cells, self._since_goal,
+                                                         self.window, seed)])
+        rng = np.random.default_rng(seed)
+        refiner = LNSRefiner(fresh, dist, goal_cells, nbr, w, rng, self.subset_size,
+                             max_expansions=self.max_expansions, windowed=True)
+        self.stats["cost_pibt"] += refiner.cost
+        if self.warm_start and self._plan is not None and np.array_equal(self._plan[self._next], cells):
+            rest = self._plan[self._next:]
+            tail = pibt_window(obstacles, store, rest[-1], goal_cells, self._since_goal + len(rest) - 1,
+                               self.window + 1 - len(rest), seed + 1)
+            warm = LNSRefiner(np.concatenate([rest, tail]), dist, goal_cells, nbr, w, rng, self.subset_size,
+                              max_expansions=self.max_expansions, windowed=True)
+            if warm.cost < refiner.cost:
+                refiner = warm
+                self.stats["warm"] += 1
+        refiner.step(self.lns_rounds)
+        self.stats["lns_rounds"] += refiner.rounds
+        self.stats["lns_kept"] += refiner.accepted
+        self.stats["cost_refined"] += refiner.cost
+        self._plan, self._next = refiner.paths(), 0
+
+    def first_action(self, sim, steps_since_goal: np.ndarray | None = None) -> np.ndarray:
+        """The joint action ``(N,)`` at a state this planner did not reach itself (a label for a state another
+        policy visited): a fresh refined window from ``sim``'s state, its PIBT priorities from
+        ``steps_since_goal`` ``(N,)`` (None: all 0), and the window's first step. Starts a new episode (`reset`)."""
+        self.reset()
+        n = sim.num_agents
+        since = np.zeros(n, dtype=np.int64) if steps_since_goal is None else np.asarray(steps_since_goal, dtype=np.int64)
+        if since.shape != (n,):
+            raise ValueError(f"steps_since_goal must have shape ({n},), got {since.shape}")
+        self._since_goal, self._goals_seen = since.copy(), np.asarray(sim.goal_cells).copy()
+        self._replan(sim)
+        return self._step_actions(sim.width)
+
+    def _step_actions(self, w: int) -> np.ndarray:
+        here, there = self._plan[self._next], self._plan[self._next + 1]
+        self._next += 1
+        return actions_from_moves(np.stack([here // w, here % w], axis=1), np.stack([there // w, there % w], axis=1))
+
+    def act(self, sim) -> np.ndarray:
+        """Joint action ``(N,)`` int64 for the simulator's current state."""
+        if sim.t == 0 and self._replans:
+            self.reset()
+        self._count_steps_since_goal(np.asarray(sim.goal_cells))
+        if self._plan is None or self._next >= self.replan_every or \
+                not np.array_equal(self._plan[self._next], np.asarray(sim.cells)):
+            self._replan(sim)
+        return self._step_actions(sim.width)

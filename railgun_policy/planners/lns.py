@@ -80,13 +80,18 @@ def _heap_pop(heap, size):
 
 @nb.njit(cache=True, nogil=True)
 def space_time_astar(start, goal, dist_row, occ, nbr, stamp, stamp_id, parent, heap, out, max_expansions,
-                     max_arrival=np.int64(1 << 62)):
+                     max_arrival=np.int64(1 << 62), windowed=False):
     """Earliest-arrival path from ``start`` (time 0) to ``goal`` avoiding ``occ`` (vertex and swap
     conflicts) and reaching the goal after its last visit by another agent, within the horizon
     ``occ.shape[0] - 1``. Writes cells into ``out[0..a]`` and returns the arrival step ``a`` (-1: none).
     ``stamp`` ``(Hz+1, V)`` int32 marks generated states with ``stamp_id``; ``parent`` same shape. Gives up
     (-1) after ``max_expansions`` expanded states, or as soon as no path can arrive by ``max_arrival`` (the
-    queue is ordered by a lower bound on the arrival step, so this never cuts a path that would arrive in time)."""
+    queue is ordered by a lower bound on the arrival step, so this never cuts a path that would arrive in time).
+
+    ``windowed``: the horizon is a planning window (rolling-horizon planning): a path may also end at the
+    horizon off the goal, at the cost ``Hz + dist_row[cell]`` (its estimated arrival); the least-cost path of
+    the two kinds is returned, its cost in place of the arrival step (a cost > Hz: it ends off the goal,
+    ``out[0..Hz]`` written)."""
     hz = occ.shape[0] - 1
     v_count = occ.shape[1]
     last_visit = -1
@@ -94,14 +99,15 @@ def space_time_astar(start, goal, dist_row, occ, nbr, stamp, stamp_id, parent, h
         if occ[t, goal] >= 0:
             last_visit = t
             break
-    if last_visit == hz:
+    if last_visit == hz and not windowed:
         return -1
     big = np.int64(hz + 1) * v_count
     size = 0
     stamp[0, start] = stamp_id
     parent[0, start] = -1
-    # h = max(distance, steps until the goal is free for good): admissible and consistent
-    ready = np.int64(last_visit + 1)
+    # h = max(distance, steps until the goal is free for good): admissible and consistent (windowed: the
+    # distance alone, since a path may end at the horizon before the goal is free)
+    ready = np.int64(0 if windowed else last_visit + 1)
     size = _heap_push(heap, size, max(np.int64(dist_row[start]), ready) * big + np.int64(hz) * v_count + start)
     expanded = 0
     while size > 0 and expanded < max_expansions:
@@ -121,6 +127,13 @@ def space_time_astar(start, goal, dist_row, occ, nbr, stamp, stamp_id, parent, h
                 t -= 1
             return a
         if t == hz:
+            if windowed:  # popped in cost order, so no path to the goal is cheaper (f = Hz + dist exactly)
+                c = v
+                while t >= 0:
+                    out[t] = c
+                    c = parent[t, c]
+                    t -= 1
+                return key // big
             continue
         for k in range(5):
             u = nbr[v, k]
@@ -140,7 +153,7 @@ def space_time_astar(start, goal, dist_row, occ, nbr, stamp, stamp_id, parent, h
 
 @nb.njit(cache=True, nogil=True)
 def lns_round(P, arrival, occ, subset, dist, goal_cell, nbr, stamp, stamp_base, parent, heap, newP, new_arrival,
-              max_expansions, deadline_step, bounded, lower):
+              max_expansions, deadline_step, bounded, lower, windowed=False):
     """Re-plan the agents ``subset`` (in that order) against everyone else. Keeps the new paths (updating
     ``P``, ``arrival``, ``occ``) when (summed lateness past ``deadline_step``, summed cost) of the subset does
     not grow lexicographically (``deadline_step`` < 0: no deadline, cost only); returns whether it did.
@@ -148,7 +161,8 @@ def lns_round(P, arrival, occ, subset, dist, goal_cell, nbr, stamp, stamp_base, 
     With ``bounded`` each search stops once its agent can no longer arrive early enough for the round to be
     kept (the lateness or cost left over by the agents planned before it, less the lower bounds of those
     after it; ``lower`` ``(N,)``: each agent's cost lower bound, max(distance from its start, 1)): rounds that
-    would be rejected end early, and kept rounds are the same as without the bound."""
+    would be rejected end early, and kept rounds are the same as without the bound. ``windowed``: ``P`` spans a
+    planning window and ``arrival`` holds each agent's windowed cost (`space_time_astar`'s ``windowed``)."""
     hz1 = P.shape[0]
     k = subset.shape[0]
     old = 0
@@ -182,7 +196,7 @@ def lns_round(P, arrival, occ, subset, dist, goal_cell, nbr, stamp, stamp_base, 
                 ok = False
                 break
         a = space_time_astar(P[0, i], goal_cell[i], dist[i], occ, nbr, stamp, stamp_base + s, parent, heap, newP[:, s],
-                             max_expansions, limit)
+                             max_expansions, limit, windowed)
         if a < 0:
             ok = False
             break
@@ -227,21 +241,32 @@ class LNSRefiner:
             deadline, the summed cost alone decides.
         bounded: cut each re-plan off once its round can no longer be kept (`lns_round`); the same rounds
             are kept either way, only sooner (False is there to measure that).
+        windowed: ``paths`` span a planning window of T steps (rolling-horizon planning, lifelong runs): they
+            need not end on the goals, the horizon is T, and an agent's cost is its arrival step, or T plus its
+            distance to its goal at the window's end where it does not arrive (then stays) inside the window;
+            the refinement lowers the summed cost (`cost`).
     """
 
     def __init__(self, paths: np.ndarray, dist: np.ndarray, goal_cell: np.ndarray, nbr: np.ndarray, width: int,
                  rng: np.random.Generator, subset_size: int = 8, horizon: int | None = None,
-                 max_expansions: int = 20000, deadline_step: int | None = None, bounded: bool = True) -> None:
+                 max_expansions: int = 20000, deadline_step: int | None = None, bounded: bool = True,
+                 windowed: bool = False) -> None:
         cells = np.asarray(paths, dtype=np.int32)
         T = cells.shape[0] - 1
         self.n = cells.shape[1]
-        self.hz = int(horizon if horizon is not None else T + max(T, 32))
+        self.windowed = bool(windowed)
+        if self.windowed and (horizon is not None or deadline_step is not None):
+            raise ValueError("a windowed refinement's horizon is its paths' length and it has no deadline")
+        self.hz = T if self.windowed else int(horizon if horizon is not None else T + max(T, 32))
         self.P = np.empty((self.hz + 1, self.n), dtype=np.int32)
         self.P[: T + 1] = cells
         self.P[T + 1:] = cells[-1]
         on = cells == np.asarray(goal_cell, dtype=np.int32)[None]
         off = ~on
         self.arrival = np.where(off.any(axis=0), T + 1 - np.argmax(off[::-1], axis=0), 0).astype(np.int64)
+        if self.windowed:  # off the goal at the window's end: T + the distance left
+            end_off = off[-1]
+            self.arrival[end_off] = T + dist[np.flatnonzero(end_off), cells[-1, end_off]]
         V = nbr.shape[0]
         self.occ = np.full((self.hz + 1, V), -1, dtype=np.int32)
         _fill_occ(self.P, self.occ)
@@ -288,7 +313,7 @@ class LNSRefiner:
 
     def _around(self, i: int) -> np.ndarray:
         """Agent ``i`` first, then the agents nearest to it at a random time of its path (``k`` in all)."""
-        t = int(self.rng.integers(0, max(int(self.arrival[i]), 1) + 1))
+        t = int(self.rng.integers(0, min(max(int(self.arrival[i]), 1), self.hz) + 1))
         c = self.P[t, i]
         others = self.P[t]
         w = self.width
@@ -313,7 +338,7 @@ class LNSRefiner:
         ok = lns_round(self.P, self.arrival, self.occ, subset, self.dist, self.goal_cell, self.nbr, self.stamp,
                        self.stamp_id, self.parent, self.heap, self.newP, self.new_arrival,
                        self.max_expansions if max_expansions is None else int(max_expansions), self.deadline_step,
-                       self.bounded, self.lower)
+                       self.bounded, self.lower, self.windowed)
         self.stamp_id += len(subset)
         self.rounds += 1
         self.accepted += int(ok)
@@ -332,6 +357,7 @@ class LNSRefiner:
             self._round(subset)
 
     def paths(self) -> np.ndarray:
-        """The current solution as ``(T+1, N)`` int64 cells, T = the latest arrival (at least 0)."""
-        T = int(self.arrival.max())
+        """The current solution as ``(T+1, N)`` int64 cells, T = the latest arrival (at least 0; windowed: the
+        window)."""
+        T = self.hz if self.windowed else int(self.arrival.max())
         return self.P[: T + 1].astype(np.int64)
