@@ -52,6 +52,7 @@ PRECISIONS = ("bf16", "fp32")
 SYMMETRY_ENSEMBLES = (1, 4, 8)
 """Test-time ensembles `RailgunPolicy` offers: 1 (off), 4 (the rotations), 8 (rotations and reflections)."""
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default"
+"""Folder of the pretrained checkpoint shipped inside the package (the default of MAPF runs)."""
 SHIPPED_LIFELONG_WEIGHTS = Path(__file__).resolve().parent / "weights" / "lifelong"
 """The second shipped model, fine-tuned on lifelong labels (docs/lifelong.md): the default of lifelong runs."""
 SHIPPED_NAMES = {"shipped": SHIPPED_WEIGHTS, "shipped-lifelong": SHIPPED_LIFELONG_WEIGHTS}
@@ -77,10 +78,11 @@ def checkpoint_folder(path: str | Path | None) -> Path:
     if path is None:
         return SHIPPED_WEIGHTS
     return SHIPPED_NAMES.get(str(path), Path(path))
+
+
 MAX_PASS_CELLS = 1 << 19
 """Maps with more padded cells than this (e.g. beyond 512x1024) run the U-Net in row bands (`tiled_forward`) unless
 `RailgunPolicy` is given ``band_rows``; the whole-map pass's activations grow with the map."""
-"""Folder of the pretrained checkpoint shipped inside the package."""
 
 
 def distance_biased(probs: np.ndarray, move_dist: np.ndarray, distance_weight: float) -> np.ndarray:
