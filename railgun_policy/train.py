@@ -67,8 +67,8 @@ class TrainConfig:
     rollout_agents: int = setting(32, "agents per rollout-check instance")
     seed: int = setting(0, "seed of the initialisation, the shuffling and the augmentation")
     resume: bool = setting(False, "continue from OUT/last")
-    init: str | None = setting(None, "start from this checkpoint's weights ('shipped' / 'shipped-lifelong': a packaged model); ignored on "
-                                     "--resume", metavar="CKPT")
+    init: str | None = setting(None, "start from this checkpoint's weights ('shipped' / 'shipped-lifelong': a packaged "
+                                     "model); ignored on --resume", metavar="CKPT")
     extra_data: tuple[str, ...] = setting((), "on-policy rounds (`railgun data dagger` folders of --data) added to the "
                                               "training split", metavar="DIR")
 
