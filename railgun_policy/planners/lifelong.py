@@ -245,11 +245,15 @@ class LifelongLaCAM:
 
 
 def pibt_window(obstacles: np.ndarray, store: DistanceStore, cells: np.ndarray, goal_cells: np.ndarray,
-                since_goal: np.ndarray, steps: int, seed: int) -> np.ndarray:
+                since_goal: np.ndarray, steps: int, seed: int, pibt: PIBTPolicy | None = None) -> np.ndarray:
     """``(steps, N)`` int64 flat cells: ``steps`` PIBT steps from flat ``cells`` toward the flat ``goal_cells``
     (held fixed). Priorities: the steps since each agent's last goal ``since_goal`` plus a fraction ordered by
-    distance (as step-wise PIBT's), seeded tie-break; the window is collision-free."""
-    pibt = PIBTPolicy(seed)
+    distance (as step-wise PIBT's), seeded tie-break; the window is collision-free. ``pibt``: a `PIBTPolicy` to
+    reuse (restarted from ``seed``; it keeps its map tables between calls)."""
+    if pibt is None:
+        pibt = PIBTPolicy(seed)
+    else:
+        pibt.reset(seed)
     w = obstacles.shape[1]
     cur = np.asarray(cells, dtype=np.int64)
     fraction = initial_priorities(store.neighbour_costs(goal_cells, cur)[:, 0], pibt.rng)
@@ -289,6 +293,7 @@ class WindowLNS:
         self.subset_size, self.max_expansions, self.warm_start = int(subset_size), int(max_expansions), bool(warm_start)
         self.seed = seed
         self._nbr: tuple[np.ndarray, np.ndarray] | None = None
+        self._pibt = PIBTPolicy(seed)  # the windows' PIBT (restarted per window; keeps its map tables)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -327,7 +332,7 @@ class WindowLNS:
         h, w = obstacles.shape
         dist = np.ascontiguousarray(store.fields(np.stack([goal_cells // w, goal_cells % w], axis=1)).reshape(len(cells), h * w))
         fresh = np.concatenate([cells[None], pibt_window(obstacles, store, cells, goal_cells, self._since_goal,
-                                                         self.window, seed)])
+                                                         self.window, seed, self._pibt)])
         rng = np.random.default_rng(seed)
         refiner = LNSRefiner(fresh, dist, goal_cells, nbr, w, rng, self.subset_size,
                              max_expansions=self.max_expansions, windowed=True)
@@ -335,7 +340,7 @@ class WindowLNS:
         if self.warm_start and self._plan is not None and np.array_equal(self._plan[self._next], cells):
             rest = self._plan[self._next:]
             tail = pibt_window(obstacles, store, rest[-1], goal_cells, self._since_goal + len(rest) - 1,
-                               self.window + 1 - len(rest), seed + 1)
+                               self.window + 1 - len(rest), seed + 1, self._pibt)
             warm = LNSRefiner(np.concatenate([rest, tail]), dist, goal_cells, nbr, w, rng, self.subset_size,
                               max_expansions=self.max_expansions, windowed=True)
             if warm.cost < refiner.cost:
