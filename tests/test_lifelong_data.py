@@ -94,6 +94,7 @@ def test_lifelong_dataset_end_to_end_and_resumable(tmp_path, teacher):
     manifest = generate_dataset(preset, out, workers=1, progress=False)
     assert manifest["expert"]["algo"] == preset.teacher_algo
     assert manifest["expert"]["options"] == dataclasses.asdict(preset.teacher())
+    assert f"labelled by {preset.teacher_algo} (" in manifest["description"]
     steps = preset.episode_steps // preset.label_stride
     assert manifest["totals"]["samples"] == preset.num_maps * preset.instances_per_map * steps
     episodes = [ep for m in range(preset.num_maps)

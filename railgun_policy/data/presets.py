@@ -205,7 +205,7 @@ class DatasetPreset:
         if self.mode == "lifelong":
             teacher = ", ".join(f"{k}={v}" for k, v in asdict(self.teacher()).items())
             return (f"{maps}; per map {scen} lifelong episodes of {self.episode_steps} steps, every "
-                    f"{self.label_stride}. state labelled by lacam-lifelong ({teacher})")
+                    f"{self.label_stride}. state labelled by {self.teacher_algo} ({teacher})")
         budget = []
         if self.node_limit is not None:
             budget.append(f"{self.node_limit} nodes")
