@@ -75,7 +75,56 @@ def window_progress(paths: np.ndarray, start: np.ndarray, goals: np.ndarray, dis
     return int((d[0] - d[first, np.arange(n)]).sum())
 
 
-class LifelongLaCAM:
+class _RollingHorizon:
+    """What both rolling-horizon planners keep per episode: the steps since each agent's last goal (PIBT's
+    priority counter, `_count_steps_since_goal`) and the re-plan count that seeds each re-plan (`_replan_seed`);
+    across episodes, the map's neighbour table (`_neighbors`). Subclasses call `_restart` from their ``reset``."""
+
+    seed: int
+    stats: dict
+    _grid: tuple[np.ndarray, np.ndarray] | None = None  # (obstacles, their neighbour table)
+
+    def _restart(self) -> None:
+        self._replans = 0
+        self._since_goal: np.ndarray | None = None  # steps since each agent's last goal
+        self._goals_seen: np.ndarray | None = None
+
+    def _neighbors(self, obstacles: np.ndarray) -> np.ndarray:
+        """The neighbour table of ``obstacles`` (built once per map)."""
+        if self._grid is None or self._grid[0] is not obstacles:
+            self._grid = (obstacles, neighbor_table(obstacles))
+        return self._grid[1]
+
+    def _replan_seed(self) -> int:
+        """The seed of the next re-plan (from the episode's seed and the re-plan count); counts the re-plan."""
+        seed = int(np.random.SeedSequence([int(self.seed) & 0xFFFFFFFF, self._replans]).generate_state(1)[0])
+        self._replans += 1
+        self.stats["replans"] += 1
+        return seed
+
+    def _count_steps_since_goal(self, goal_cells: np.ndarray) -> None:
+        """Steps since each agent's last goal: 0 on the step its goal changed (it reached the previous one),
+        else one more than before (PIBT's priority increment)."""
+        goal_cells = np.asarray(goal_cells)
+        if self._since_goal is None or len(self._since_goal) != len(goal_cells):
+            self._since_goal = np.zeros(len(goal_cells), dtype=np.int64)
+        else:
+            reached = goal_cells != self._goals_seen
+            self._since_goal = np.where(reached, 0, self._since_goal + 1)
+        self._goals_seen = goal_cells.copy()
+
+    def _start_at(self, sim, steps_since_goal: np.ndarray | None) -> None:
+        """A new episode (``reset``) that goes on from ``sim``'s state, the steps since each agent's last goal
+        ``steps_since_goal`` ``(N,)`` (None: all 0): the set-up of ``first_action``."""
+        self.reset()
+        n = sim.num_agents
+        since = np.zeros(n, dtype=np.int64) if steps_since_goal is None else np.asarray(steps_since_goal, dtype=np.int64)
+        if since.shape != (n,):
+            raise ValueError(f"steps_since_goal must have shape ({n},), got {since.shape}")
+        self._since_goal, self._goals_seen = since.copy(), np.asarray(sim.goal_cells).copy()
+
+
+class LifelongLaCAM(_RollingHorizon):
     """LaCAM re-planned every ``replan_every`` steps toward the current goals: ``act(sim) -> (N,)``.
 
     The budget of one re-plan: ``replan_node_limit`` high-level nodes, ``replan_refine_turns`` LaCAM*
@@ -105,7 +154,6 @@ class LifelongLaCAM:
         self.replan_refine_turns, self.replan_time_limit = int(replan_refine_turns), float(replan_time_limit)
         self.carry_priorities, self.release_arrivals = bool(carry_priorities), bool(release_arrivals)
         self.window_check = bool(window_check)
-        self._grid: tuple[np.ndarray, np.ndarray] | None = None  # (obstacles, neighbor table)
         self.planner = LaCAM(anytime=self.replan_refine_turns > 0, refine_turns=self.replan_refine_turns,
                              respect_episode_limit=False)
         self.seed = seed
@@ -118,9 +166,7 @@ class LifelongLaCAM:
         self._fallback = PIBTPolicy(self.seed)
         self._plan: np.ndarray | None = None  # (k', N, 2) positions still to visit
         self._next = 0
-        self._replans = 0
-        self._since_goal: np.ndarray | None = None  # steps since each agent's last goal (carry_priorities)
-        self._goals_seen: np.ndarray | None = None
+        self._restart()
         self._rng = np.random.default_rng(self.seed)
         self.stats = {"replans": 0, "planned": 0, "pibt_steps": 0, "released_steps": 0, "pibt_windows": 0}
 
@@ -129,9 +175,7 @@ class LifelongLaCAM:
         w = sim.width
         goals = distinct_goals(sim.cells, sim.goal_cells, inst.distances, w)
         window = Instance(inst.grid, sim.positions, np.stack([goals // w, goals % w], axis=1))
-        seed = int(np.random.SeedSequence([int(self.seed) & 0xFFFFFFFF, self._replans]).generate_state(1)[0])
-        self._replans += 1
-        self.stats["replans"] += 1
+        seed = self._replan_seed()
         sol = self.planner.plan(window, time_limit=self.replan_time_limit, seed=seed, node_limit=self.replan_node_limit,
                                 priorities=self._since_goal if self.carry_priorities else None)
         self._plan, self._next = None, 0
@@ -191,12 +235,7 @@ class LifelongLaCAM:
         policy visited): a fresh plan from ``sim``'s state, its root priorities from ``steps_since_goal``
         ``(N,)`` (the steps since each agent's last goal; None: all 0), and the plan's first step; PIBT's
         step when the budget finds no plan. Starts a new teacher episode (`reset`)."""
-        self.reset()
-        n = sim.num_agents
-        since = np.zeros(n, dtype=np.int64) if steps_since_goal is None else np.asarray(steps_since_goal, dtype=np.int64)
-        if since.shape != (n,):
-            raise ValueError(f"steps_since_goal must have shape ({n},), got {since.shape}")
-        self._since_goal, self._goals_seen = since.copy(), np.asarray(sim.goal_cells).copy()
+        self._start_at(sim, steps_since_goal)
         self._replan(sim)
         if self._plan is None:
             return self._fallback.act(sim)
@@ -215,9 +254,7 @@ class LifelongLaCAM:
         their new goals (distance preferences, swap rule, priorities from the steps since their last goal).
         Raises ValueError when the fixed moves cannot be completed to a collision-free configuration."""
         obstacles = sim.instance.grid.obstacles
-        if self._grid is None or self._grid[0] is not obstacles:
-            self._grid = (obstacles, neighbor_table(obstacles))
-        nbr = self._grid[1]
+        nbr = self._neighbors(obstacles)
         store = sim.instance.distances
         cells = np.asarray(sim.cells, dtype=np.int32)
         goal_cells = np.asarray(sim.goal_cells, dtype=np.int32)
@@ -231,17 +268,6 @@ class LifelongLaCAM:
         _, actions = pibt_step(obstacles, sim.positions, prefs, priorities, fixed=fixed, goals=sim.goals,
                                distances=store, swap=True, nbr=nbr)
         return actions
-
-    def _count_steps_since_goal(self, goal_cells: np.ndarray) -> None:
-        """Steps since each agent's last goal: 0 on the step its goal changed (it reached the previous one),
-        else one more than before (PIBT's priority increment)."""
-        goal_cells = np.asarray(goal_cells)
-        if self._since_goal is None or len(self._since_goal) != len(goal_cells):
-            self._since_goal = np.zeros(len(goal_cells), dtype=np.int64)
-        else:
-            reached = goal_cells != self._goals_seen
-            self._since_goal = np.where(reached, 0, self._since_goal + 1)
-        self._goals_seen = goal_cells.copy()
 
 
 def pibt_window(obstacles: np.ndarray, store: DistanceStore, cells: np.ndarray, goal_cells: np.ndarray,
@@ -266,7 +292,7 @@ def pibt_window(obstacles: np.ndarray, store: DistanceStore, cells: np.ndarray, 
     return out
 
 
-class WindowLNS:
+class WindowLNS(_RollingHorizon):
     """Rolling-horizon planning for lifelong MAPF: a PIBT window refined by LNS, ``act(sim) -> (N,)``.
 
     Every ``replan_every`` steps: roll PIBT out ``window`` steps toward the current goals, then run
@@ -292,7 +318,6 @@ class WindowLNS:
         self.window, self.replan_every, self.lns_rounds = int(window), int(replan_every), int(lns_rounds)
         self.subset_size, self.max_expansions, self.warm_start = int(subset_size), int(max_expansions), bool(warm_start)
         self.seed = seed
-        self._nbr: tuple[np.ndarray, np.ndarray] | None = None
         self._pibt = PIBTPolicy(seed)  # the windows' PIBT (restarted per window; keeps its map tables)
         self.reset()
 
@@ -302,22 +327,8 @@ class WindowLNS:
             self.seed = seed
         self._plan: np.ndarray | None = None  # (window+1, N) flat cells, row 0 = the state it was made at
         self._next = 0
-        self._replans = 0
-        self._since_goal: np.ndarray | None = None
-        self._goals_seen: np.ndarray | None = None
+        self._restart()
         self.stats = {"replans": 0, "lns_rounds": 0, "lns_kept": 0, "warm": 0, "cost_pibt": 0, "cost_refined": 0}
-
-    def _neighbors(self, obstacles: np.ndarray) -> np.ndarray:
-        if self._nbr is None or self._nbr[0] is not obstacles:
-            self._nbr = (obstacles, neighbor_table(obstacles))
-        return self._nbr[1]
-
-    def _count_steps_since_goal(self, goal_cells: np.ndarray) -> None:
-        if self._since_goal is None or len(self._since_goal) != len(goal_cells):
-            self._since_goal = np.zeros(len(goal_cells), dtype=np.int64)
-        else:
-            self._since_goal = np.where(goal_cells != self._goals_seen, 0, self._since_goal + 1)
-        self._goals_seen = np.asarray(goal_cells).copy()
 
     def _replan(self, sim) -> None:
         from .lns import LNSRefiner
@@ -326,9 +337,7 @@ class WindowLNS:
         nbr = self._neighbors(obstacles)
         cells = np.asarray(sim.cells, dtype=np.int64)
         goal_cells = np.asarray(sim.goal_cells, dtype=np.int64)
-        seed = int(np.random.SeedSequence([int(self.seed) & 0xFFFFFFFF, self._replans]).generate_state(1)[0])
-        self._replans += 1
-        self.stats["replans"] += 1
+        seed = self._replan_seed()
         h, w = obstacles.shape
         dist = np.ascontiguousarray(store.fields(np.stack([goal_cells // w, goal_cells % w], axis=1)).reshape(len(cells), h * w))
         fresh = np.concatenate([cells[None], pibt_window(obstacles, store, cells, goal_cells, self._since_goal,
@@ -356,12 +365,7 @@ class WindowLNS:
         """The joint action ``(N,)`` at a state this planner did not reach itself (a label for a state another
         policy visited): a fresh refined window from ``sim``'s state, its PIBT priorities from
         ``steps_since_goal`` ``(N,)`` (None: all 0), and the window's first step. Starts a new episode (`reset`)."""
-        self.reset()
-        n = sim.num_agents
-        since = np.zeros(n, dtype=np.int64) if steps_since_goal is None else np.asarray(steps_since_goal, dtype=np.int64)
-        if since.shape != (n,):
-            raise ValueError(f"steps_since_goal must have shape ({n},), got {since.shape}")
-        self._since_goal, self._goals_seen = since.copy(), np.asarray(sim.goal_cells).copy()
+        self._start_at(sim, steps_since_goal)
         self._replan(sim)
         return self._step_actions(sim.width)
 
@@ -374,7 +378,7 @@ class WindowLNS:
         """Joint action ``(N,)`` int64 for the simulator's current state."""
         if sim.t == 0 and self._replans:
             self.reset()
-        self._count_steps_since_goal(np.asarray(sim.goal_cells))
+        self._count_steps_since_goal(sim.goal_cells)
         if self._plan is None or self._next >= self.replan_every or \
                 not np.array_equal(self._plan[self._next], np.asarray(sim.cells)):
             self._replan(sim)
