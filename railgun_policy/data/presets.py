@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 
 LIFELONG_TEACHERS = ("lacam-lifelong", "pibt-lns")
@@ -223,6 +223,24 @@ MIX_KINDS = ("maze", "random", "warehouse", "rooms", "city")
 MAP_KINDS = ("maze", "random", "mix", "files")
 MODES = ("mapf", "lifelong")
 
+_LIFELONG = DatasetPreset(
+    name="lifelong",
+    mode="lifelong",
+    map_kind="mix",
+    map_mix=(("warehouse", 2.0), ("random", 1.0), ("maze", 1.0)),
+    size_range=(17, 48),
+    num_maps=400,
+    agent_densities=((0.03, 1), (0.08, 1), (0.13, 1), (0.18, 1)),
+    max_agents=192,
+    episode_steps=256,
+    label_stride=2,
+    expert_options={"replan_time_limit": 10.0},
+    description="400 maps 17-48 cells a side (warehouse-like with goals beside the shelves, random, mazes), "
+                "3-18% of the free cells as agents (at most 192); lifelong episodes of 256 steps driven by "
+                "lacam-lifelong (its defaults, a 10 s safety net per re-plan), every 2nd state labelled",
+)
+"""The ``lifelong`` preset; ``lifelong-lns`` is the same maps and scenarios with the ``pibt-lns`` teacher."""
+
 PRESETS: dict[str, DatasetPreset] = {
     "paper": DatasetPreset(
         name="paper",
@@ -256,34 +274,11 @@ PRESETS: dict[str, DatasetPreset] = {
         description="1,000 maps 16-64 cells a side: mazes, random, warehouse-like, rooms and city-like; 2-20% of the "
                     f"free cells as agents (at most 256); LaCAM* with {TEACHER_TURNS} refinement turns per instance",
     ),
-    "lifelong": DatasetPreset(
-        name="lifelong",
-        mode="lifelong",
-        map_kind="mix",
-        map_mix=(("warehouse", 2.0), ("random", 1.0), ("maze", 1.0)),
-        size_range=(17, 48),
-        num_maps=400,
-        agent_densities=((0.03, 1), (0.08, 1), (0.13, 1), (0.18, 1)),
-        max_agents=192,
-        episode_steps=256,
-        label_stride=2,
-        expert_options={"replan_time_limit": 10.0},
-        description="400 maps 17-48 cells a side (warehouse-like with goals beside the shelves, random, mazes), "
-                    "3-18% of the free cells as agents (at most 192); lifelong episodes of 256 steps driven by "
-                    "lacam-lifelong (its defaults, a 10 s safety net per re-plan), every 2nd state labelled",
-    ),
-    "lifelong-lns": DatasetPreset(
+    "lifelong": _LIFELONG,
+    "lifelong-lns": replace(
+        _LIFELONG,
         name="lifelong-lns",
-        mode="lifelong",
         teacher_algo="pibt-lns",
-        map_kind="mix",
-        map_mix=(("warehouse", 2.0), ("random", 1.0), ("maze", 1.0)),
-        size_range=(17, 48),
-        num_maps=400,
-        agent_densities=((0.03, 1), (0.08, 1), (0.13, 1), (0.18, 1)),
-        max_agents=192,
-        episode_steps=256,
-        label_stride=2,
         expert_options={},
         description="the lifelong preset's maps and scenarios (400 maps 17-48 cells a side: warehouse-like, random, "
                     "mazes; 3-18% of the free cells as agents, at most 192; 256-step episodes), driven by pibt-lns "
