@@ -15,6 +15,7 @@ from railgun_policy.planners import pogema_metrics, validate_solution
 from railgun_policy.planners.lacam import LaCAM, plan
 from railgun_policy.planners.lns import LNSRefiner, space_time_astar
 from railgun_policy.planners.pibt import actions_from_moves, neighbor_table
+from time_expanded import reachable_layers
 
 MOVES = [(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)]
 
@@ -202,27 +203,11 @@ def test_metrics_equal_strict_simulator_replay(pogema):
 def bfs_earliest_arrival(obs, occ, start, goal):
     """Earliest t with (t, goal) reachable from (0, start) in the time-expanded grid, avoiding occupied
     cells and swaps with the occupants, with no other agent at the goal from t on; -1 if none (plain BFS)."""
-    hz, w = occ.shape[0] - 1, obs.shape[1]
-    visits = [t for t in range(hz + 1) if occ[t, goal] >= 0]
+    visits = [t for t in range(occ.shape[0]) if occ[t, goal] >= 0]
     last = max(visits) if visits else -1
-    frontier = {start}
-    for t in range(hz + 1):
+    for t, frontier in reachable_layers(obs, occ, start):
         if goal in frontier and t > last:
             return t
-        if t == hz:
-            break
-        nxt = set()
-        for v in frontier:
-            r, c = divmod(v, w)
-            for dr, dc in MOVES:
-                rr, cc = r + dr, c + dc
-                if not (0 <= rr < obs.shape[0] and 0 <= cc < w) or obs[rr, cc]:
-                    continue
-                u = rr * w + cc
-                if occ[t + 1, u] >= 0 or (occ[t, u] >= 0 and occ[t + 1, v] == occ[t, u]):
-                    continue
-                nxt.add(u)
-        frontier = nxt
     return -1
 
 

@@ -12,6 +12,7 @@ from railgun_env.distance import distance_field
 from railgun_policy.planners.lifelong import WindowLNS, pibt_window
 from railgun_policy.planners.lns import LNSRefiner, space_time_astar
 from railgun_policy.planners.pibt import neighbor_table
+from time_expanded import reachable_layers
 
 MOVES = [(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)]
 
@@ -20,31 +21,16 @@ def bfs_windowed_cost(obs, occ, start, goal, dist):
     """The least windowed cost by plain BFS over the time-expanded grid: the earliest t with (t, goal)
     reachable and no other agent on the goal from t on, or else (or if cheaper) Hz + the least distance to the
     goal over the cells reachable at the horizon Hz; None if nothing is reachable at all."""
-    hz, w = occ.shape[0] - 1, obs.shape[1]
+    hz = occ.shape[0] - 1
     visits = [t for t in range(hz + 1) if occ[t, goal] >= 0]
     last = max(visits) if visits else -1
-    frontier = {start}
     best = None
-    for t in range(hz + 1):
+    for t, frontier in reachable_layers(obs, occ, start):
         if goal in frontier and t > last:
             best = t if best is None else min(best, t)
-        if t == hz:
-            if frontier:
-                end = hz + min(int(dist[v]) for v in frontier)
-                best = end if best is None else min(best, end)
-            break
-        nxt = set()
-        for v in frontier:
-            r, c = divmod(v, w)
-            for dr, dc in MOVES:
-                rr, cc = r + dr, c + dc
-                if not (0 <= rr < obs.shape[0] and 0 <= cc < w) or obs[rr, cc]:
-                    continue
-                u = rr * w + cc
-                if occ[t + 1, u] >= 0 or (occ[t, u] >= 0 and occ[t + 1, v] == occ[t, u]):
-                    continue
-                nxt.add(u)
-        frontier = nxt
+        if t == hz and frontier:
+            end = hz + min(int(dist[v]) for v in frontier)
+            best = end if best is None else min(best, end)
     return best
 
 
