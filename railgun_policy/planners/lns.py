@@ -79,6 +79,15 @@ def _heap_pop(heap, size):
 
 
 @nb.njit(cache=True, nogil=True)
+def _trace_back(parent, t, v, out):
+    """Write the path that reaches cell ``v`` at step ``t`` into ``out[0..t]`` (following ``parent``)."""
+    while t >= 0:
+        out[t] = v
+        v = parent[t, v]
+        t -= 1
+
+
+@nb.njit(cache=True, nogil=True)
 def space_time_astar(start, goal, dist_row, occ, nbr, stamp, stamp_id, parent, heap, out, max_expansions,
                      max_arrival=np.int64(1 << 62), windowed=False):
     """Earliest-arrival path from ``start`` (time 0) to ``goal`` avoiding ``occ`` (vertex and swap
@@ -119,20 +128,11 @@ def space_time_astar(start, goal, dist_row, occ, nbr, stamp, stamp_id, parent, h
         t = hz - rem // v_count
         v = rem % v_count
         if v == goal and t > last_visit:
-            a = t
-            c = v
-            while t >= 0:
-                out[t] = c
-                c = parent[t, c]
-                t -= 1
-            return a
+            _trace_back(parent, t, v, out)
+            return t
         if t == hz:
             if windowed:  # popped in cost order, so no path to the goal is cheaper (f = Hz + dist exactly)
-                c = v
-                while t >= 0:
-                    out[t] = c
-                    c = parent[t, c]
-                    t -= 1
+                _trace_back(parent, t, v, out)
                 return key // big
             continue
         for k in range(5):
