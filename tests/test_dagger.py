@@ -104,3 +104,23 @@ def test_round_end_to_end_and_training_on_the_union(trained, tmp_path):
         ExpertDataset(data, "train", extra_roots=[tmp_path])
     with pytest.raises(ValueError, match="states_per_episode"):
         DaggerConfig(data="x", out="y", states_per_episode=0)
+
+
+def test_a_round_in_two_worker_processes_equals_the_serial_round(trained, tmp_path):
+    """Maps go to worker processes, each loading the policy itself; every map's shard depends only on the
+    round's settings and the map, so the shards match a serial round's (visited states and expert labels)."""
+    data, model = trained
+    rounds = {}
+    for workers in (1, 2):
+        cfg = DaggerConfig(data=str(data), out=str(tmp_path / f"w{workers}"), model=str(model), episodes_per_map=2,
+                           states_per_episode=2, max_steps=16, max_maps=3)
+        rounds[workers] = run_dagger(cfg, progress=False, workers=workers)
+    assert rounds[1]["totals"] == rounds[2]["totals"] and rounds[1]["map_indices"] == rounds[2]["map_indices"]
+    for m in rounds[1]["map_indices"]:
+        serial, pooled = (Shard.load(tmp_path / f"w{w}" / shard_name(m)).trajectories for w in (1, 2))
+        assert len(serial) == len(pooled) > 0
+        for a, b in zip(serial, pooled):
+            np.testing.assert_array_equal(a.starts, b.starts)
+            np.testing.assert_array_equal(a.actions, b.actions)
+    with pytest.raises(ValueError, match="workers"):
+        run_dagger(DaggerConfig(data=str(data), out=str(tmp_path / "w0"), model=str(model)), progress=False, workers=0)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -36,6 +37,7 @@ from railgun_env.instance import atomic_write_text
 
 from .generate import (DAGGER_FORMAT, MANIFEST_FILE, SETTINGS_FILE, DatasetError, _check_settings, episodes_file, map_for,
                        map_kind_of, scenario_seeds, shard_name)
+from ..workers import worker_pool
 from .presets import DatasetPreset
 from .shards import Shard, Trajectory
 
@@ -239,14 +241,37 @@ def dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed: int, map
     return _write_round_shard(cfg, grid, map_index, trajs, episodes)
 
 
-def run_dagger(cfg: DaggerConfig, progress: bool = True, device: str | None = "cpu") -> dict:
-    """Run (or finish) one DAgger round into ``cfg.out``; returns the manifest."""
+_WORKER_POLICY: dict = {}
+
+
+def _load_worker_policy(model: str | None, device: str | None) -> None:
+    """Per-process set-up of a round's pool: one torch thread per worker process, the policy loaded once."""
+    import torch
+
+    from railgun_policy.policy import RailgunPolicy
+
+    torch.set_num_threads(1)
+    _WORKER_POLICY["policy"] = RailgunPolicy.from_pretrained(model, device=device)
+
+
+def _worker_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed: int, map_index: int) -> dict:
+    return dagger_shard(cfg, preset, source_seed, map_index, _WORKER_POLICY["policy"])
+
+
+def run_dagger(cfg: DaggerConfig, progress: bool = True, device: str | None = "cpu", workers: int = 1) -> dict:
+    """Run (or finish) one DAgger round into ``cfg.out``; returns the manifest.
+
+    ``workers`` > 1 runs maps in that many processes (each loads the policy once and uses one torch thread);
+    every map's shard depends only on the round's settings and the map, so any count gives the same round (up to
+    the rounding differences torch may show between thread counts)."""
     from tqdm.auto import tqdm
 
     from railgun_policy.policy import SHIPPED_WEIGHTS, RailgunPolicy
 
     from .dataset import split_maps
 
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     source = Path(cfg.data)
     if not (source / SETTINGS_FILE).exists():
         raise DatasetError(f"{source} has no {SETTINGS_FILE}: not a dataset made by `railgun data generate`")
@@ -255,7 +280,7 @@ def run_dagger(cfg: DaggerConfig, progress: bool = True, device: str | None = "c
         raise DatasetError(f"{source}: DAgger needs an expert dataset as its source, found format {src.get('format')!r}")
     preset = DatasetPreset.from_json(src["preset"])
     model_dir = Path(cfg.model) if cfg.model is not None else SHIPPED_WEIGHTS
-    policy = RailgunPolicy.from_pretrained(cfg.model, device=device)
+    policy = RailgunPolicy.from_pretrained(cfg.model, device=device)  # also checks the checkpoint before any work
     train_maps, _ = split_maps(preset.num_maps, cfg.val_fraction, 0)
     maps = [int(m) for m in train_maps][: cfg.max_maps]
     out = Path(cfg.out)
@@ -268,12 +293,19 @@ def run_dagger(cfg: DaggerConfig, progress: bool = True, device: str | None = "c
     for stale in out.glob(".map-*.tmp"):
         stale.unlink()
     todo = [m for m in maps if not (out / shard_name(m)).exists()]
+    seed = int(src["seed"])
     t0 = time.perf_counter()
     with tqdm(total=len(maps), initial=len(maps) - len(todo), unit="map", desc=f"dagger round {cfg.round}",
               disable=not progress) as bar:
-        for m in todo:
-            dagger_shard(cfg, preset, int(src["seed"]), m, policy)
-            bar.update(1)
+        if workers == 1 or len(todo) <= 1:
+            for m in todo:
+                dagger_shard(cfg, preset, seed, m, policy)
+                bar.update(1)
+        else:
+            with worker_pool(workers, _load_worker_policy, (cfg.model, device)) as pool:
+                for f in as_completed([pool.submit(_worker_shard, cfg, preset, seed, m) for m in todo]):
+                    f.result()
+                    bar.update(1)
     return write_dagger_manifest(out, settings, maps, elapsed=time.perf_counter() - t0)
 
 
@@ -327,13 +359,14 @@ def add_arguments(ap) -> None:
     ap.add_argument("--val-fraction", type=float, default=d.val_fraction, help="the training run's validation fraction")
     ap.add_argument("--seed", type=int, default=d.seed)
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--workers", type=int, default=1, help="worker processes (maps in parallel; same round for any count)")
 
 
 def main(args) -> int:
     """``railgun data dagger``."""
     fields = set(DaggerConfig.__dataclass_fields__)
     cfg = DaggerConfig(**{k: v for k, v in vars(args).items() if k in fields})
-    manifest = run_dagger(cfg, device=args.device)
+    manifest = run_dagger(cfg, device=args.device, workers=args.workers)
     t, r = manifest["totals"], manifest["rollouts"]
     what = "throughput" if "throughput" in r["shielded"] else "CSR"
     print(f"{cfg.out}: round {cfg.round}, {t['solved']}/{t['instances']} states labelled, {t['samples']} samples; "
