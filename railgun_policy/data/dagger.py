@@ -245,11 +245,14 @@ _WORKER_POLICY: dict = {}
 
 
 def _load_worker_policy(model: str | None, device: str | None) -> None:
-    """Per-process set-up of a round's pool: one torch thread per worker process, the policy loaded once."""
+    """Per-process set-up of a round's pool: one numba and one torch thread per worker process, the policy
+    loaded once."""
+    import numba
     import torch
 
     from railgun_policy.policy import RailgunPolicy
 
+    numba.set_num_threads(1)
     torch.set_num_threads(1)
     _WORKER_POLICY["policy"] = RailgunPolicy.from_pretrained(model, device=device)
 
