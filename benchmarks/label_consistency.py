@@ -22,9 +22,9 @@ from collections import defaultdict
 
 import numpy as np
 
-from railgun_env import Simulator
+from railgun_policy.data.dagger import steps_since_goal
 from railgun_policy.data.generate import map_for, map_kind_of, scenario_seeds
-from railgun_policy.data.lifelong import lifelong_instance, make_teacher
+from railgun_policy.data.lifelong import lifelong_instance, make_teacher, replay_states, run_lifelong
 from railgun_policy.data.presets import get_preset
 
 STEPS = 256
@@ -38,26 +38,19 @@ def episode_agreement(preset, map_index: int, states: int, rng: np.random.Genera
     counts = sorted({a for a, _ in scenario_seeds(preset, map_index, 0, grid)})
     n = counts[len(counts) // 2]
     inst = lifelong_instance(grid, kind, n, 1000 + map_index, STEPS)
-    teacher = make_teacher(preset, 1)
-    sim = Simulator(inst, collision_system="soft", on_target="restart", max_episode_steps=STEPS)
-    chosen = set(rng.choice(np.arange(16, STEPS - 16), size=states, replace=False).tolist())
-    since = np.zeros(n, dtype=np.int64)
-    last_goals = np.asarray(sim.goal_cells).copy()
+    chosen = rng.choice(np.arange(16, STEPS - 16), size=states, replace=False)
+    pos, goals, executed, _ = run_lifelong(make_teacher(preset, 1).act, inst, STEPS)
+    since = steps_since_goal(goals)
     out: dict[str, list] = defaultdict(list)
-    for t in range(max(chosen) + 1):
-        if t in chosen:
-            live = np.asarray(sim.cells) != np.asarray(sim.goal_cells)
-            fresh = make_teacher(preset, 1).first_action(sim, since)
-            other = make_teacher(preset, 2).first_action(sim, since)
-            clock0 = make_teacher(preset, 1).first_action(sim, np.zeros(n, dtype=np.int64))
-        executed = teacher.act(sim)
-        if t in chosen and live.any():
-            for name, (x, y) in zip(PAIRS, ((executed, fresh), (fresh, other), (fresh, clock0))):
-                out[name].append(float((x[live] == y[live]).mean()))
-        sim.step(executed)
-        goals = np.asarray(sim.goal_cells)
-        since = np.where(goals != last_goals, 0, since + 1)
-        last_goals = goals.copy()
+    for t, sim in replay_states(inst, executed, chosen, STEPS):
+        live = (pos[t] != goals[t]).any(axis=1)
+        if not live.any():
+            continue
+        fresh = make_teacher(preset, 1).first_action(sim, since[t])
+        other = make_teacher(preset, 2).first_action(sim, since[t])
+        clock0 = make_teacher(preset, 1).first_action(sim, np.zeros(n, dtype=np.int64))
+        for name, (x, y) in zip(PAIRS, ((executed[t], fresh), (fresh, other), (fresh, clock0))):
+            out[name].append(float((x[live] == y[live]).mean()))
     return kind, out
 
 

@@ -157,7 +157,7 @@ def lifelong_dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed:
     at the states drawn by trouble (stalls, oscillations), the lifelong teacher's first joint action from a fresh
     plan there (the preset's teacher's ``first_action``, priorities from the steps since each agent's last
     goal), stored as partial one-step trajectories; returns the rollout statistics."""
-    from .lifelong import arrivals, lifelong_instance, lifelong_rollout, make_teacher
+    from .lifelong import arrivals, lifelong_instance, lifelong_rollout, make_teacher, replay_states
 
     grid = map_for(preset, map_index, source_seed)
     kind = map_kind_of(preset, map_index, source_seed)
@@ -174,14 +174,11 @@ def lifelong_dagger_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed:
         chosen = choose_states(score, cfg.states_per_episode, rng)
         since = steps_since_goal(goals)
         teacher = make_teacher(preset, inst_seed)
-        replay = Simulator(inst, collision_system="soft", on_target="restart", max_episode_steps=steps)
-        for t in range(int(chosen.max()) + 1 if len(chosen) else 0):
-            if t in chosen:
-                label = teacher.first_action(replay, since[t])
-                lower = int(inst.distances.distances(goals[t], pos[t]).sum())
-                trajs.append(Trajectory(pos[t].copy(), goals[t].copy(), label.astype(np.uint8)[None], True, 0, lower, 0.0,
-                                        inst_seed + t, partial=True))
-            replay.step(acts[t])
+        for t, replay in replay_states(inst, acts, chosen, steps):
+            label = teacher.first_action(replay, since[t])
+            lower = int(inst.distances.distances(goals[t], pos[t]).sum())
+            trajs.append(Trajectory(pos[t].copy(), goals[t].copy(), label.astype(np.uint8)[None], True, 0, lower, 0.0,
+                                    inst_seed + t, partial=True))
         throughput = float(arrivals(pos, goals).sum()) / steps
         episodes.append({"num_agents": n, "shield": shield, "solved": None, "throughput": throughput,
                          "steps": int(len(pos) - 1), "states": chosen.tolist(), "trouble": float(score.sum())})
@@ -264,9 +261,9 @@ def _worker_shard(cfg: DaggerConfig, preset: DatasetPreset, source_seed: int, ma
 def run_dagger(cfg: DaggerConfig, progress: bool = True, device: str | None = "cpu", workers: int = 1) -> dict:
     """Run (or finish) one DAgger round into ``cfg.out``; returns the manifest.
 
-    ``workers`` > 1 runs maps in that many processes (each loads the policy once and uses one torch thread);
-    every map's shard depends only on the round's settings and the map, so any count gives the same round (up to
-    the rounding differences torch may show between thread counts)."""
+    ``workers`` > 1 runs maps in that many processes (each loads the policy once and runs numba and torch on
+    one thread); every map's shard depends only on the round's settings and the map, so any count gives the same
+    round (up to the rounding differences torch may show between thread counts)."""
     from tqdm.auto import tqdm
 
     from railgun_policy.policy import SHIPPED_WEIGHTS, RailgunPolicy

@@ -88,6 +88,21 @@ def run_lifelong(act, instance: Instance, steps: int) -> tuple[np.ndarray, np.nd
             np.asarray(seconds, dtype=np.float64))
 
 
+def replay_states(instance: Instance, actions: np.ndarray, times, steps: int):
+    """Replay an episode's joint actions ``(T, N)`` under `run_lifelong`'s rules; yields ``(t, sim)`` for each
+    step ``t`` of ``times``, in ascending order, with ``sim`` in the state before step ``t``'s action (one
+    simulator, stepped on after each yield: use it before the next)."""
+    wanted = sorted({int(t) for t in times})
+    sim = Simulator(instance, collision_system="soft", on_target="restart", max_episode_steps=steps)
+    for t in range(wanted[-1] + 1 if wanted else 0):
+        if t == wanted[0]:
+            wanted.pop(0)
+            yield t, sim
+            if not wanted:
+                return
+        sim.step(actions[t])
+
+
 def lifelong_rollout(policy, instance: Instance, shield: bool, seed: int, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One lifelong episode of ``policy`` (a `railgun_policy.policy.RailgunPolicy`: shielded or not, default
     sampling seeded with ``seed``): `run_lifelong`'s positions, goals and actions."""
