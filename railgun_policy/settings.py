@@ -3,7 +3,7 @@
 - `ShieldConfig`: the CS-PIBT shield of the learned policy (`RailgunPolicy.episode`).
 - `SamplingConfig`: how the learned policy turns probabilities into actions or preference orders.
 - `LifelongLaCAMConfig`: the windowed re-planning of the lifelong teacher ``lacam-lifelong``.
-- `WindowLNSConfig`: ``pibt-lns``, a PIBT window refined by LNS, re-planned on a rolling horizon.
+- `WindowLNSConfig`: ``pibt-lns`` (and ``railgun-lns``), a PIBT window refined by LNS, re-planned on a rolling horizon.
 
 Settings fields are declared with `setting(default, help, ...)`; `add_arguments(parser, cls)` adds one flag
 per field of a settings dataclass (the flag's type from the field's, help text, choices and flag name from
@@ -151,8 +151,8 @@ class LifelongLaCAMConfig:
 
 @dataclass(frozen=True)
 class WindowLNSConfig:
-    """``pibt-lns`` (`railgun_policy.planners.lifelong.WindowLNS`): rolling-horizon planning for lifelong MAPF.
-    Every ``lns_replan_every`` steps PIBT is rolled out ``lns_window`` steps toward the current goals, the window
+    """``pibt-lns`` and ``railgun-lns`` (`railgun_policy.planners.lifelong.WindowLNS`): rolling-horizon planning
+    for lifelong MAPF. Every ``lns_replan_every`` steps PIBT is rolled out ``lns_window`` steps toward the current goals, the window
     is refined by ``lns_rounds`` LNS re-plans of ``lns_subset`` agents (windowed space-time A*: an agent's cost
     is its arrival step, or the window plus its distance left at the window's end), and its first
     ``lns_replan_every`` steps are executed. Budgets are counts, so episodes are deterministic for a seed."""

@@ -26,6 +26,9 @@ Algorithms (`ALGORITHMS`):
 - ``pibt-lns``: rolling-horizon planning, a PIBT window refined by windowed LNS and re-planned every step
   (`railgun_policy.planners.lifelong.WindowLNS`, settings `railgun_policy.settings.WindowLNSConfig`);
   collision-free, in both modes (built for lifelong runs).
+- ``railgun-lns``: ``pibt-lns`` whose plans are proposed by the U-Net: the warm start's extension step comes
+  from PIBT on the policy's preference orders (`railgun_policy.guide.PolicyGuide` toward the current goals, one
+  U-Net pass per step) before LNS refines the window; same settings as ``pibt-lns`` plus the checkpoint's.
 - ``greedy``: each agent steps along its shortest path, ignoring the others (`GreedyPolicy`).
 
 The learned policy runs many episodes in lock-step: at every step the features of all running episodes of
@@ -52,11 +55,11 @@ from ..policy import PRECISIONS, SYMMETRY_ENSEMBLES
 from ..settings import LifelongLaCAMConfig, SamplingConfig, ShieldConfig, WindowLNSConfig, check_choices, setting
 
 ALGORITHMS = ("railgun-shield", "railgun", "pibt", "pibt-aside", "lacam", "railgun-lacam", "lacam-lifelong", "pibt-lns",
-              "greedy", "ppo-decentralized")
+              "railgun-lns", "greedy", "ppo-decentralized")
 LEARNED = ("railgun-shield", "railgun")
 """Step-wise learned policies: episodes batched in lock-step (`run_learned`)."""
-GUIDED = ("railgun-lacam",)
-"""Planners guided by the policy, one instance at a time (`run_lacam` with a policy)."""
+GUIDED = ("railgun-lacam", "railgun-lns")
+"""Planners guided by the policy, one instance at a time (`run_guided`)."""
 NEEDS_POLICY = LEARNED + GUIDED
 """The algorithms that load the policy checkpoint."""
 MAPF_ONLY = ("lacam", "railgun-lacam")
@@ -128,7 +131,8 @@ class AlgoConfig:
         learned: ``checkpoint`` (``"shipped"`` for the packaged weights), ``precision``, the resolved
         `SamplingConfig` fields, ``symmetries`` (when not 1) and, shielded, the `ShieldConfig` fields;
         ``lacam_time`` (lacam, railgun-lacam; railgun-lacam also ``checkpoint``, ``precision``, ``symmetries``
-        when not 1); the `LifelongLaCAMConfig` fields (lacam-lifelong); the `WindowLNSConfig` fields (pibt-lns);
+        when not 1); the `LifelongLaCAMConfig` fields (lacam-lifelong); the `WindowLNSConfig` fields (pibt-lns, railgun-lns, which
+        also stores ``checkpoint``, ``precision``, ``symmetries`` as railgun-lacam);
         ``ppo_model`` (ppo-decentralized)."""
         out: dict = {"algo_seed": self.seed}
         if algorithm in GUIDED:
@@ -149,7 +153,7 @@ class AlgoConfig:
             out["lacam_time"] = self.lacam_time
         if algorithm == "lacam-lifelong":
             out.update(dataclasses.asdict(self.lifelong))
-        if algorithm == "pibt-lns":
+        if algorithm in ("pibt-lns", "railgun-lns"):
             out.update(dataclasses.asdict(self.window_lns))
         if algorithm == "ppo-decentralized":
             out["ppo_model"] = str(Path(self.ppo_model).resolve()) if self.ppo_model else None
@@ -304,6 +308,23 @@ def run_classical(instance: Instance, algorithm: str, mode: str, config: AlgoCon
         return run_stepwise(instance, DecentralizedPPOPolicy(config.ppo_model, seed=config.seed), algorithm, mode,
                             config.seed, on_paths)
     raise AlgorithmError(f"{algorithm!r} is not a classical algorithm")
+
+
+def run_guided(instance: Instance, algorithm: str, mode: str, config: AlgoConfig, policy,
+               on_paths: PathsHook | None = None) -> dict:
+    """One episode of a planner guided by ``policy``: ``railgun-lacam`` (`run_lacam`) or ``railgun-lns``
+    (`WindowLNS` with the policy's `PolicyGuide`; its record adds ``guide_calls`` and ``guide_time``, s)."""
+    if algorithm == "railgun-lacam":
+        return run_lacam(instance, mode, config.lacam_time, config.seed, on_paths=on_paths, policy=policy)
+    if algorithm != "railgun-lns":
+        raise AlgorithmError(f"{algorithm!r} is not a guided planner")
+    from ..guide import PolicyGuide
+    from ..planners.lifelong import WindowLNS
+
+    planner = WindowLNS(**config.window_lns.policy_arguments(), seed=config.seed, guide=PolicyGuide(policy, instance))
+    rec = run_stepwise(instance, planner, algorithm, mode, config.seed, on_paths)
+    rec.update(guide_calls=planner.stats["guide_calls"], guide_time=planner.stats["guide_time"])
+    return rec
 
 
 # ------------------------------------------------------------------------------------------ learned runs

@@ -98,7 +98,7 @@ def add_solve_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--paths", type=Path, help="folder for one Kei18 result.txt per instance (<map>-<agents>-<seed>.txt)")
     p.add_argument("--svg", type=Path, help="folder for one SVG animation per instance with paths (<map>-<agents>-<seed>.svg)")
     p.add_argument("--model", "--weights", dest="model", default=None,
-                   help="railgun-shield / railgun / railgun-lacam: checkpoint folder (as --checkpoint); "
+                   help="railgun-shield / railgun / railgun-lacam / railgun-lns: checkpoint folder (as --checkpoint); "
                         "ppo-decentralized: SB3 zip "
                         "(as --ppo-model; PPO.load unpickles it, so a crafted zip can run code: load only files you "
                         "trust)")

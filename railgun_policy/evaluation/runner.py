@@ -38,7 +38,7 @@ from .algorithms import (
     check_algorithms,
     on_target_of,
     run_classical,
-    run_lacam,
+    run_guided,
     run_learned,
 )
 from .results import RESULTS_FILE, ResultsWriter, read_results, run_key
@@ -195,8 +195,7 @@ def run_unit(unit: Unit) -> list[dict]:
     if unit.algorithm in LEARNED:
         recs = run_learned(unit.instances, _WORKER["policy"], unit.algorithm, unit.mode, config, hook)
     elif unit.algorithm in GUIDED:
-        recs = [run_lacam(inst, unit.mode, config.lacam_time, config.seed, on_paths=hook, policy=_WORKER["policy"])
-                for inst in unit.instances]
+        recs = [run_guided(inst, unit.algorithm, unit.mode, config, _WORKER["policy"], hook) for inst in unit.instances]
     else:
         recs = [run_classical(inst, unit.algorithm, unit.mode, config, hook) for inst in unit.instances]
     settings = config.run_settings(unit.algorithm)

@@ -5,7 +5,8 @@ replaces that order with one computed for the whole configuration (e.g. from a l
 `railgun_policy.guide.PolicyGuide`); PIBT, the constraint tree and the search stay the same, so the search
 stays complete whatever the guide says. Planners depend only on this protocol (no torch here).
 
-A guide is bound to one instance (map, goals). Configurations are flat cells ``row * W + col``.
+A guide is bound to one instance (map, goals); lifelong planners (``railgun-lns``) pass the goals the agents
+head for now. Configurations and goals are flat cells ``row * W + col``.
 """
 
 from __future__ import annotations
@@ -25,13 +26,14 @@ class GuideError(ValueError):
 class Guide(Protocol):
     """Preference orders for configurations of one instance.
 
-    ``preferences(configs)``: ``configs`` ``(B, N)`` int flat cells (B configurations of the instance's N agents)
-    -> ``(B, N, 5)`` int64, each row a permutation of the actions 0..4, most preferred first. A guide should be a
-    pure function of the configuration (the search caches its answer per configuration and calls it once per
-    configuration it expands); taking B > 1 lets a guide batch its work.
+    ``preferences(configs, goal_cells=None)``: ``configs`` ``(B, N)`` int flat cells (B configurations of the
+    instance's N agents), ``goal_cells`` ``(N,)`` the flat goals the agents head for (None: the instance's) ->
+    ``(B, N, 5)`` int64, each row a permutation of the actions 0..4, most preferred first. A guide should be a
+    pure function of the configuration and goals (the search caches its answer per configuration and calls it
+    once per configuration it expands); taking B > 1 lets a guide batch its work.
     """
 
-    def preferences(self, configs: np.ndarray) -> np.ndarray: ...
+    def preferences(self, configs: np.ndarray, goal_cells: np.ndarray | None = None) -> np.ndarray: ...
 
 
 def check_guide_preferences(prefs: np.ndarray, batch: int, n: int) -> np.ndarray:

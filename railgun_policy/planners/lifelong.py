@@ -16,10 +16,13 @@ warehouses, so off by default). `LifelongLaCAM.first_action` labels a state anot
 (`pibt_window`), LNS re-plans groups of agents in it with windowed space-time A* (`lns.LNSRefiner` with
 ``windowed=True``: an agent's cost is its arrival step, or the window plus its distance left at the window's
 end), and the first step is executed; the previous window, shifted and extended by PIBT, is refined instead when
-it is the cheaper start. Its ``first_action`` labels other policies' states the same way.
+it is the cheaper start. Its ``first_action`` labels other policies' states the same way. With a guide
+(``railgun-lns``) that extension step is proposed by PIBT on the guide's (the U-Net's) preference orders.
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -27,6 +30,7 @@ from railgun_env import Instance
 from railgun_env.distance import UNREACHABLE, DistanceStore
 from railgun_env.grid import MOVES
 
+from .guide import Guide, check_guide_preferences
 from .lacam import LaCAM
 from .pibt import (PIBTPolicy, actions_from_moves, distance_preferences_kernel, initial_priorities, neighbor_table,
                    pibt_step)
@@ -271,11 +275,13 @@ class LifelongLaCAM(_RollingHorizon):
 
 
 def pibt_window(obstacles: np.ndarray, store: DistanceStore, cells: np.ndarray, goal_cells: np.ndarray,
-                since_goal: np.ndarray, steps: int, seed: int, pibt: PIBTPolicy | None = None) -> np.ndarray:
+                since_goal: np.ndarray, steps: int, seed: int, pibt: PIBTPolicy | None = None,
+                guide: Guide | None = None) -> np.ndarray:
     """``(steps, N)`` int64 flat cells: ``steps`` PIBT steps from flat ``cells`` toward the flat ``goal_cells``
     (held fixed). Priorities: the steps since each agent's last goal ``since_goal`` plus a fraction ordered by
     distance (as step-wise PIBT's), seeded tie-break; the window is collision-free. ``pibt``: a `PIBTPolicy` to
-    reuse (restarted from ``seed``; it keeps its map tables between calls)."""
+    reuse (restarted from ``seed``; it keeps its map tables between calls). ``guide``: each step's preference
+    orders come from it (`guide.Guide`, asked with the current goals) instead of distances."""
     if pibt is None:
         pibt = PIBTPolicy(seed)
     else:
@@ -286,7 +292,8 @@ def pibt_window(obstacles: np.ndarray, store: DistanceStore, cells: np.ndarray, 
     pibt.continue_from(np.asarray(since_goal, dtype=np.float64) + fraction, goal_cells)
     out = np.empty((steps, len(cur)), dtype=np.int64)
     for s in range(steps):
-        moves = pibt.act_cells(obstacles, cur, goal_cells, store)
+        prefs = None if guide is None else check_guide_preferences(guide.preferences(cur[None], goal_cells), 1, len(cur))[0]
+        moves = pibt.act_cells(obstacles, cur, goal_cells, store, preferences=prefs)
         cur = cur + MOVES[moves, 0] * w + MOVES[moves, 1]
         out[s] = cur
     return out
@@ -303,12 +310,18 @@ class WindowLNS(_RollingHorizon):
     refined instead when it is cheaper than the fresh PIBT window (so improvements carry over). Conflicts are
     resolved inside the window only, as in RHCR; every executed step is collision-free. An agent that reaches
     its goal stays on it in the plan until the next re-plan hands it the next goal. Deterministic for a seed.
+
+    With a ``guide`` (``railgun-lns``: the U-Net's `railgun_policy.guide.PolicyGuide` for this instance) the
+    warm start's extension step comes from PIBT driven by the guide's preference orders toward the current goals
+    (with the shield's step-aside rule) instead of distances: one guide call per re-plan, so each step of a plan
+    is first proposed by the guide and then refined by LNS. The fresh window stays distance PIBT (a guided one
+    costs ``window`` calls per re-plan).
     """
 
     name = "pibt-lns"
 
     def __init__(self, window: int = 16, replan_every: int = 1, lns_rounds: int = 64, subset_size: int = 8,
-                 max_expansions: int = 4000, warm_start: bool = True, seed: int = 0) -> None:
+                 max_expansions: int = 4000, warm_start: bool = True, seed: int = 0, guide: Guide | None = None) -> None:
         for name, value, low in (("window", window, 1), ("replan_every", replan_every, 1), ("lns_rounds", lns_rounds, 0),
                                  ("subset_size", subset_size, 1), ("max_expansions", max_expansions, 1)):
             if int(value) != value or value < low:
@@ -319,6 +332,10 @@ class WindowLNS(_RollingHorizon):
         self.subset_size, self.max_expansions, self.warm_start = int(subset_size), int(max_expansions), bool(warm_start)
         self.seed = seed
         self._pibt = PIBTPolicy(seed)  # the windows' PIBT (restarted per window; keeps its map tables)
+        self.guide = guide
+        if guide is not None:
+            self.name = "railgun-lns"
+            self._guided_pibt = PIBTPolicy(seed, aside=True)  # the guided extension's (the shield's rules)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -328,7 +345,8 @@ class WindowLNS(_RollingHorizon):
         self._plan: np.ndarray | None = None  # (window+1, N) flat cells, row 0 = the state it was made at
         self._next = 0
         self._restart()
-        self.stats = {"replans": 0, "lns_rounds": 0, "lns_kept": 0, "warm": 0, "cost_pibt": 0, "cost_refined": 0}
+        self.stats = {"replans": 0, "lns_rounds": 0, "lns_kept": 0, "warm": 0, "cost_pibt": 0, "cost_refined": 0,
+                      "guide_calls": 0, "guide_time": 0.0}
 
     def _replan(self, sim) -> None:
         from .lns import LNSRefiner
@@ -348,8 +366,13 @@ class WindowLNS(_RollingHorizon):
         self.stats["cost_pibt"] += refiner.cost
         if self.warm_start and self._plan is not None and np.array_equal(self._plan[self._next], cells):
             rest = self._plan[self._next:]
-            tail = pibt_window(obstacles, store, rest[-1], goal_cells, self._since_goal + len(rest) - 1,
-                               self.window + 1 - len(rest), seed + 1, self._pibt)
+            steps = self.window + 1 - len(rest)
+            t0 = time.perf_counter()
+            tail = pibt_window(obstacles, store, rest[-1], goal_cells, self._since_goal + len(rest) - 1, steps,
+                               seed + 1, *((self._pibt,) if self.guide is None else (self._guided_pibt, self.guide)))
+            if self.guide is not None:
+                self.stats["guide_calls"] += steps
+                self.stats["guide_time"] += time.perf_counter() - t0  # the guided steps: guide and PIBT
             warm = LNSRefiner(np.concatenate([rest, tail]), dist, goal_cells, nbr, w, rng, self.subset_size,
                               max_expansions=self.max_expansions, windowed=True)
             if warm.cost < refiner.cost:

@@ -622,10 +622,11 @@ class PIBTPolicy:
 
     def act_cells(self, obstacles: np.ndarray, cells: np.ndarray, goal_cells: np.ndarray,
                   distances: DistanceStore | None = None, new_episode: bool = False,
-                  active: np.ndarray | None = None) -> np.ndarray:
+                  active: np.ndarray | None = None, preferences: np.ndarray | None = None) -> np.ndarray:
         """Actions ``(N,)`` for agents at flat ``cells`` ``(N,)`` heading to flat ``goal_cells`` ``(N,)``; ``active``
         ``(N,)`` bool: the agents on the map (default all); the others wait off the map (`pibt_step`) and keep
-        the priorities they had when they left it."""
+        the priorities they had when they left it. ``preferences`` ``(N, 5)``: action orders to plan with instead
+        of the distance orders (a guide's; the priorities, swap and step-aside rules stay PIBT's)."""
         if self._obstacles is None or not (self._obstacles is obstacles or np.array_equal(self._obstacles, obstacles)):
             self._obstacles = obstacles
             nbr = neighbor_table(obstacles)
@@ -649,10 +650,13 @@ class PIBTPolicy:
             self.priorities = np.where(on_map, update_priorities(self.priorities, reached), self.priorities)
             self._last_goals = np.where(on_map, goal_cell, self._last_goals)
         k = len(costs)
-        prefs = np.tile(np.arange(5, dtype=np.int64), (n, 1))  # removed agents' rows are never read
-        live_prefs = np.empty((k, 5), dtype=np.int64)
-        distance_preferences_kernel(cur[live], self._graph.nbr, costs, self.rng.random((k, 5)), live_prefs)
-        prefs[live] = live_prefs
+        if preferences is not None:
+            prefs = _check_prefs(preferences, n)
+        else:
+            prefs = np.tile(np.arange(5, dtype=np.int64), (n, 1))  # removed agents' rows are never read
+            live_prefs = np.empty((k, 5), dtype=np.int64)
+            distance_preferences_kernel(cur[live], self._graph.nbr, costs, self.rng.random((k, 5)), live_prefs)
+            prefs[live] = live_prefs
         rows = np.zeros(n, dtype=np.int64)
         rows[live] = store.slots(goal_cell[live])  # may grow the pool: read ``codes`` afterwards
         nxt = np.empty(n, dtype=np.int32)
