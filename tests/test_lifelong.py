@@ -177,9 +177,10 @@ def test_settings_are_validated():
     assert vars(LifelongLaCAM()).items() >= dataclasses.asdict(LifelongLaCAMConfig()).items()
 
 
-def test_pibt_lns_eval_throughput_as_worked_by_hand(tmp_path):
-    """``railgun eval --mode lmapf --algos pibt-lns`` on the corridor below (goals at its ends: one every 3
-    steps, 8 steps -> 2 goals), its settings in each line."""
+@pytest.mark.parametrize("algo", ["pibt-lns", "railgun-lns"])
+def test_window_lns_eval_throughput_as_worked_by_hand(tmp_path, algo):
+    """``railgun eval --mode lmapf --algos pibt-lns`` (and ``railgun-lns`` with the shipped lifelong model) on the
+    corridor below (goals at its ends: one every 3 steps, 8 steps -> 2 goals), its settings in each line."""
     root = tmp_path / "suite"
     (root / "lmapf").mkdir(parents=True)
     (root / "maps.json").write_text(json.dumps({"line": ["...."]}))
@@ -188,10 +189,12 @@ def test_pibt_lns_eval_throughput_as_worked_by_hand(tmp_path):
             "starts": [[0, 0]], "goals": [[0, 3]], "goal_sequences": [seq]}
     (root / "lmapf" / "01-random.jsonl").write_text(json.dumps(line) + "\n")
     config = AlgoConfig(window_lns=WindowLNSConfig(lns_window=4, lns_rounds=2))
-    runner.evaluate([root], ["pibt-lns"], "lmapf", tmp_path / "out", config, progress=False)
+    runner.evaluate([root], [algo], "lmapf", tmp_path / "out", config, progress=False)
     (r,) = results.read_results(tmp_path / "out" / results.RESULTS_FILE)
-    assert r["algorithm"] == "pibt-lns" and r["avg_throughput"] == 2 / 8 and r["a_collisions"] == 0
+    assert r["algorithm"] == algo and r["avg_throughput"] == 2 / 8 and r["a_collisions"] == 0
     assert r["lns_window"] == 4 and r["lns_rounds"] == 2 and r["lns_replan_every"] == 1
+    if algo == "railgun-lns":  # the guide's model and counters
+        assert r["checkpoint"] == "shipped-lifelong" and r["precision"] == "bf16" and r["guide_calls"] > 0
 
 
 def test_eval_lines_resumable_and_settings_stored(tmp_path):

@@ -3,21 +3,16 @@ orders (the U-Net's `PolicyGuide`, asked with the current lifelong goals)."""
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 import torch
 
 from railgun_env import Instance, make_instance, parse_pogema_map
-from railgun_policy.evaluation import results, runner
-from railgun_policy.evaluation.algorithms import AlgoConfig
 from railgun_policy.guide import PolicyGuide
 from railgun_policy.planners.guide import GuideError
 from railgun_policy.planners.lifelong import WindowLNS, pibt_window
 from railgun_policy.planners.pibt import PIBTPolicy
 from railgun_policy.policy import RailgunPolicy
-from railgun_policy.settings import WindowLNSConfig
 
 from test_window_lns import lifelong_instance, run_episode
 
@@ -97,21 +92,3 @@ def test_railgun_lns_single_agent_follows_a_shortest_path(untrained):
     inst = Instance(grid, np.array([[0, 0]]), goal_sequences=[seq], max_episode_steps=20)
     thr, _ = run_episode(inst, WindowLNS(window=4, lns_rounds=4, guide=PolicyGuide(untrained, inst)))
     assert thr == pytest.approx(3 / 20)
-
-
-def test_railgun_lns_eval_throughput_as_worked_by_hand(tmp_path):
-    """``railgun eval --mode lmapf --algos railgun-lns`` with the shipped lifelong model on a corridor of 4 cells
-    (goals at its ends: one every 3 steps, 8 steps -> 2 goals); its settings and guide counters in the line."""
-    root = tmp_path / "suite"
-    (root / "lmapf").mkdir(parents=True)
-    (root / "maps.json").write_text(json.dumps({"line": ["...."]}))
-    seq = [[0, 3] if j % 2 == 0 else [0, 0] for j in range(8)]
-    line = {"set": "01-random", "map_name": "line", "num_agents": 1, "seed": 0, "max_episode_steps": 8,
-            "starts": [[0, 0]], "goals": [[0, 3]], "goal_sequences": [seq]}
-    (root / "lmapf" / "01-random.jsonl").write_text(json.dumps(line) + "\n")
-    config = AlgoConfig(window_lns=WindowLNSConfig(lns_window=4, lns_rounds=2))
-    runner.evaluate([root], ["railgun-lns"], "lmapf", tmp_path / "out", config, progress=False)
-    (r,) = results.read_results(tmp_path / "out" / results.RESULTS_FILE)
-    assert r["algorithm"] == "railgun-lns" and r["avg_throughput"] == 2 / 8 and r["a_collisions"] == 0
-    assert r["lns_window"] == 4 and r["lns_rounds"] == 2 and r["checkpoint"] == "shipped-lifelong"
-    assert r["guide_calls"] > 0 and r["precision"] == "bf16"
