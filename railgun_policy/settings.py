@@ -88,12 +88,15 @@ class ShieldConfig:
 class SamplingConfig:
     """How the learned policy picks actions (unshielded) or preference orders (shielded).
 
-    ``temperature`` None: `SHIELDED_TEMPERATURE` with the shield, `UNSHIELDED_TEMPERATURE` without
-    (`resolved`)."""
+    ``action_mode`` None: ``"argmax"`` for the shielded policy in lifelong runs, ``"sample"`` otherwise;
+    ``temperature`` None: `SHIELDED_TEMPERATURE` with the shield, `UNSHIELDED_TEMPERATURE` without (`resolved`).
+    The lifelong choice was made on generated held-out instances and holds on the dev lifelong sets (seeds 0-2,
+    the shipped lifelong model: +0.3% random, +0.8% mazes, +0.7% warehouse; docs/lifelong.md)."""
 
-    action_mode: str = setting("sample",
+    action_mode: str | None = setting(None,
         "sample from the softmax (the shield's preference order sampled without replacement) or take the "
-        "most likely action (preferences sorted by probability)", choices=ACTION_MODES)
+        "most likely action (preferences sorted by probability); default: argmax for the shielded policy in "
+        "lifelong runs, sample otherwise", choices=ACTION_MODES)
     temperature: float | None = setting(None,
         "softmax temperature of the learned policy (default: 0.3 with the shield, 1 without)", type=float)
 
@@ -102,11 +105,14 @@ class SamplingConfig:
         if self.temperature is not None:
             _check_float(self, "temperature", exclusive_minimum=0.0)
 
-    def resolved(self, shielded: bool) -> "SamplingConfig":
-        """This config with the temperature filled in for a shielded or unshielded policy."""
-        if self.temperature is not None:
-            return self
-        return dataclasses.replace(self, temperature=SHIELDED_TEMPERATURE if shielded else UNSHIELDED_TEMPERATURE)
+    def resolved(self, shielded: bool, lifelong: bool = False) -> "SamplingConfig":
+        """This config with the action mode and temperature filled in for a shielded or unshielded policy, in a
+        lifelong (``on_target="restart"``) or one-shot run."""
+        mode = self.action_mode or ("argmax" if shielded and lifelong else "sample")
+        temperature = self.temperature
+        if temperature is None:
+            temperature = SHIELDED_TEMPERATURE if shielded else UNSHIELDED_TEMPERATURE
+        return dataclasses.replace(self, action_mode=mode, temperature=temperature)
 
 
 @dataclass(frozen=True)
@@ -189,7 +195,10 @@ def check_choices(obj: Any, error: type[ValueError] = SettingsError) -> None:
     field's ``choices`` (`setting` metadata)."""
     for f in dataclasses.fields(obj):
         choices = f.metadata.get("choices")
-        if choices is not None and getattr(obj, f.name) not in choices:
+        value = getattr(obj, f.name)
+        if value is None and f.default is None:  # a field whose default None means "chosen later"
+            continue
+        if choices is not None and value not in choices:
             raise error(f"{f.name} must be one of {tuple(choices)}, got {getattr(obj, f.name)!r}")
 
 

@@ -14,7 +14,7 @@ from railgun_env.distance import DistanceStore
 from railgun_policy.evaluation import results, runner
 from railgun_policy.evaluation.algorithms import AlgoConfig
 from railgun_policy.planners.lifelong import LifelongLaCAM, distinct_goals
-from railgun_policy.settings import LifelongLaCAMConfig, SettingsError, WindowLNSConfig
+from railgun_policy.settings import LifelongLaCAMConfig, SamplingConfig, SettingsError, WindowLNSConfig
 
 
 # hand-worked cases need every re-plan to find its plan: a time limit the first plan's compilation cannot reach
@@ -221,3 +221,46 @@ def test_eval_lines_resumable_and_settings_stored(tmp_path):
     assert again["written"] == 0 and len(results.read_results(out / results.RESULTS_FILE)) == 2
     with pytest.raises(runner.SettingsMismatchError, match="replan_every"):
         runner.evaluate([root], ["lacam-lifelong"], "lmapf", out, AlgoConfig(), progress=False)
+
+
+def test_sampling_defaults_resolve_by_shield_and_rules():
+    assert SamplingConfig().resolved(True, lifelong=True).action_mode == "argmax"
+    assert SamplingConfig().resolved(True).action_mode == "sample"  # one-shot MAPF
+    assert SamplingConfig().resolved(False, lifelong=True).action_mode == "sample"  # unshielded
+    assert SamplingConfig("sample").resolved(True, lifelong=True).action_mode == "sample"  # asked for
+    assert SamplingConfig().resolved(True, lifelong=True).temperature == 0.3
+
+
+def _open_lifelong_suite(root, n=6, side=6, steps=24):
+    rng = np.random.default_rng(5)
+    (root / "lmapf").mkdir(parents=True)
+    (root / "maps.json").write_text(json.dumps({"open": ["." * side] * side}))
+    free = [[r, c] for r in range(side) for c in range(side)]
+    starts = [free[i] for i in rng.choice(len(free), n, replace=False)]
+    seqs = [[free[i] for i in rng.integers(len(free), size=steps)] for _ in range(n)]
+    line = {"set": "01-random", "map_name": "open", "num_agents": n, "seed": 0, "max_episode_steps": steps,
+            "starts": starts, "goals": [s[0] for s in seqs], "goal_sequences": seqs}
+    (root / "lmapf" / "01-random.jsonl").write_text(json.dumps(line) + "\n")
+
+
+def test_lifelong_shield_defaults_to_argmax_preferences(tmp_path):
+    """``railgun eval --mode lmapf``: the shielded policy's default is argmax (stored in the line; the episode
+    is the one an explicit ``--action-mode argmax`` run plays), the unshielded one still samples, and an explicit
+    ``sample`` is kept."""
+    _open_lifelong_suite(tmp_path / "suite")
+
+    def run(out, **sampling):
+        config = AlgoConfig(sampling=SamplingConfig(**sampling), precision="fp32")
+        runner.evaluate([tmp_path / "suite"], ["railgun-shield", "railgun"], "lmapf", tmp_path / out, config,
+                        progress=False)
+        return {r["algorithm"]: r for r in results.read_results(tmp_path / out / results.RESULTS_FILE)}
+
+    default, argmax, sample = run("default"), run("argmax", action_mode="argmax"), run("sample", action_mode="sample")
+    assert default["railgun-shield"]["action_mode"] == "argmax" and default["railgun"]["action_mode"] == "sample"
+    assert sample["railgun-shield"]["action_mode"] == "sample"
+    assert default["railgun-shield"]["avg_throughput"] == argmax["railgun-shield"]["avg_throughput"]
+    assert default["railgun"]["avg_throughput"] == sample["railgun"]["avg_throughput"]
+    assert default["railgun-shield"]["checkpoint"] == "shipped-lifelong"
+    # the stored default is a setting like any other: the same folder refuses lifelong runs that sample
+    with pytest.raises(runner.SettingsMismatchError, match="action_mode"):
+        run("default", action_mode="sample")

@@ -126,7 +126,11 @@ class AlgoConfig:
         """The shield ``algorithm`` runs with (None: unshielded)."""
         return self.shield if algorithm == "railgun-shield" else None
 
-    def run_settings(self, algorithm: str) -> dict:
+    def sampling_of(self, algorithm: str, mode: str) -> SamplingConfig:
+        """The resolved `SamplingConfig` of a learned ``algorithm`` in ``mode`` (``"lmapf"``: lifelong defaults)."""
+        return self.sampling.resolved(self.shield_of(algorithm) is not None, lifelong=mode == "lmapf")
+
+    def run_settings(self, algorithm: str, mode: str = "mapf") -> dict:
         """The settings that change ``algorithm``'s results, stored in each of its records: ``algo_seed``;
         learned: ``checkpoint`` (``"shipped"`` for the packaged weights), ``precision``, the resolved
         `SamplingConfig` fields, ``symmetries`` (when not 1) and, shielded, the `ShieldConfig` fields;
@@ -134,7 +138,7 @@ class AlgoConfig:
         when not 1); the `LifelongLaCAMConfig` fields (lacam-lifelong); the `WindowLNSConfig` fields (pibt-lns, railgun-lns, which
         also stores ``checkpoint``, ``precision``, ``symmetries`` as railgun-lacam);
         ``ppo_model`` (ppo-decentralized)."""
-        out: dict = {"algo_seed": self.seed}
+        out: dict = {"algo_seed": self.seed}  # (``mode`` resolves the learned algorithms' sampling defaults)
         if algorithm in GUIDED:
             out["checkpoint"] = _checkpoint_label(self.checkpoint)
             out["precision"] = self.precision
@@ -144,7 +148,7 @@ class AlgoConfig:
             shield = self.shield_of(algorithm)
             out["checkpoint"] = _checkpoint_label(self.checkpoint)
             out["precision"] = self.precision
-            out.update(dataclasses.asdict(self.sampling.resolved(shield is not None)))
+            out.update(dataclasses.asdict(self.sampling_of(algorithm, mode)))
             if self.symmetries != 1:  # (not stored when off, so folders from before the option stay comparable)
                 out["symmetries"] = self.symmetries
             if shield is not None:
@@ -356,6 +360,7 @@ def run_learned(instances: list[Instance], policy, algorithm: str, mode: str, co
     if algorithm not in LEARNED:
         raise AlgorithmError(f"{algorithm!r} is not a learned algorithm")
     shield = config.shield_of(algorithm)
+    sampling = config.sampling_of(algorithm, mode)
     multiple = policy.model.config.multiple
     pending = list(enumerate(instances))[::-1]
     slots: list[dict] = []
@@ -364,7 +369,7 @@ def run_learned(instances: list[Instance], policy, algorithm: str, mode: str, co
     while pending or slots:
         while pending and len(slots) < batch:
             i, inst = pending.pop()
-            episode = policy.episode(shield=shield, sampling=config.sampling, seed=episode_seed(inst, config.seed))
+            episode = policy.episode(shield=shield, sampling=sampling, seed=episode_seed(inst, config.seed))
             sim = make_simulator(inst)
             slots.append({"i": i, "inst": inst, "sim": sim, "episode": episode, "time": 0.0,
                           "traj": [sim.positions] if on_paths is not None else None})

@@ -65,14 +65,15 @@ def _import_ray():
     return ray
 
 
-def check_settings(existing: list[dict], algorithms: list[str], config: AlgoConfig) -> None:
-    """`SettingsMismatchError` if a record of one of ``algorithms`` was made with other `AlgoConfig.run_settings`.
-    Records of the older ``railgun solve`` schema (`results.normalize_record`) stored only some settings:
-    only those are compared."""
+def check_settings(existing: list[dict], algorithms: list[str], config: AlgoConfig, mode: str = "mapf") -> None:
+    """`SettingsMismatchError` if a record of one of ``algorithms`` in ``mode`` was made with other
+    `AlgoConfig.run_settings` (settings may differ by mode: lifelong runs have their own defaults; records taken
+    over from the other mode are not compared). Records of the older ``railgun solve`` schema
+    (`results.normalize_record`) stored only some settings: only those are compared."""
     for algo in algorithms:
-        want = config.run_settings(algo)
+        want = config.run_settings(algo, mode)
         for r in existing:
-            if r.get("algorithm") != algo:
+            if r.get("algorithm") != algo or r.get("mode", mode) != mode or "reused_from_mode" in r:
                 continue
             legacy = "legacy_schema" in r
             diff = {k: r.get(k) for k, v in want.items() if r.get(k) != v and not (legacy and k not in r)}
@@ -198,7 +199,7 @@ def run_unit(unit: Unit) -> list[dict]:
         recs = [run_guided(inst, unit.algorithm, unit.mode, config, _WORKER["policy"], hook) for inst in unit.instances]
     else:
         recs = [run_classical(inst, unit.algorithm, unit.mode, config, hook) for inst in unit.instances]
-    settings = config.run_settings(unit.algorithm)
+    settings = config.run_settings(unit.algorithm, unit.mode)
     for r in recs:
         r.update(settings)
     return recs
@@ -297,7 +298,7 @@ def run(instances: list[Instance], algorithms: Iterable[str], mode: str, results
         _import_ray()
     path = Path(results)
     existing = read_results(path)
-    check_settings(existing, algos, config)
+    check_settings(existing, algos, config, mode)
     done = {run_key(r) for r in existing}
     reused = reuse_mapf_runs(existing, instances, algos, mode, done)
     done |= {run_key(r) for r in reused}
