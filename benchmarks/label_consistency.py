@@ -41,14 +41,15 @@ def episode_agreement(preset, map_index: int, states: int, rng: np.random.Genera
     chosen = rng.choice(np.arange(16, STEPS - 16), size=states, replace=False)
     pos, goals, executed, _ = run_lifelong(make_teacher(preset, 1).act, inst, STEPS)
     since = steps_since_goal(goals)
+    teacher, other_seed = make_teacher(preset, 1), make_teacher(preset, 2)  # (first_action starts each anew)
     out: dict[str, list] = defaultdict(list)
     for t, sim in replay_states(inst, executed, chosen, STEPS):
         live = (pos[t] != goals[t]).any(axis=1)
         if not live.any():
             continue
-        fresh = make_teacher(preset, 1).first_action(sim, since[t])
-        other = make_teacher(preset, 2).first_action(sim, since[t])
-        clock0 = make_teacher(preset, 1).first_action(sim, np.zeros(n, dtype=np.int64))
+        fresh = teacher.first_action(sim, since[t])
+        other = other_seed.first_action(sim, since[t])
+        clock0 = teacher.first_action(sim, np.zeros(n, dtype=np.int64))
         for name, (x, y) in zip(PAIRS, ((executed[t], fresh), (fresh, other), (fresh, clock0))):
             out[name].append(float((x[live] == y[live]).mean()))
     return kind, out

@@ -57,12 +57,10 @@ class PolicyGuide:
         self.batch_size = int(batch_size)
         obstacles = instance.grid.obstacles
         self.obstacles = obstacles
-        h, w = obstacles.shape
+        w = obstacles.shape[1]
         self.w = w
-        n = instance.num_agents
         self.goal_cells = (instance.goals[:, 0] * w + instance.goals[:, 1]).astype(np.int64)
         self.nbr = neighbor_table(obstacles)
-        self.dist = instance.distances.fields(instance.goals).reshape(n, h * w)
 
     def preferences(self, configs: np.ndarray, goal_cells: np.ndarray | None = None) -> np.ndarray:
         """``configs`` ``(B, N)`` flat cells -> ``(B, N, 5)`` int64 action orders (see the module docstring) toward
@@ -71,24 +69,19 @@ class PolicyGuide:
         n = len(self.goal_cells)
         if c.ndim != 2 or c.shape[1] != n:
             raise ValueError(f"configs must have shape (B, {n}), got {c.shape}")
-        if goal_cells is None:
-            goals, dist = self.goal_cells, self.dist
-        else:
-            goals = np.asarray(goal_cells, dtype=np.int64)
-            if goals.shape != (n,):
-                raise ValueError(f"goal_cells must have shape ({n},), got {goals.shape}")
-            dist = None
+        goals = self.goal_cells if goal_cells is None else np.asarray(goal_cells, dtype=np.int64)
+        if goals.shape != (n,):
+            raise ValueError(f"goal_cells must have shape ({n},), got {goals.shape}")
         out = np.empty((len(c), n, NUM_ACTIONS), dtype=np.int64)
-        rows = np.arange(n)[:, None]
         store = self.instance.distances
         for lo in range(0, len(c), self.batch_size):
-            states = [AgentState(self.obstacles, cells, goals, distances=store) for cells in c[lo: lo + self.batch_size]]
+            states = [AgentState(self.obstacles, cells, goals, distances=store)
+                      for cells in c[lo: lo + self.batch_size]]
             logits = self.policy.logits(states)
             for b, (s, lg) in enumerate(zip(states, logits)):
                 probs = self.policy.agent_probabilities(s, self.temperature, lg)
                 nxt = self.nbr[s.cells]  # (N, 5) cells after each action, -1 blocked
-                after = (dist[rows, np.maximum(nxt, 0)] if dist is not None
-                         else store.neighbour_costs(goals, s.cells)).astype(np.float64)
+                after = store.neighbour_costs(goals, s.cells).astype(np.float64)  # (N, 5) distances after each action
                 move_dist = np.where(nxt >= 0, after, np.inf)
                 out[lo + b] = preferences_from_scores(distance_biased(probs, move_dist, self.distance_weight))
         return out

@@ -158,9 +158,9 @@ class LifelongLaCAMConfig:
 @dataclass(frozen=True)
 class WindowLNSConfig:
     """``pibt-lns`` and ``railgun-lns`` (`railgun_policy.planners.lifelong.WindowLNS`): rolling-horizon planning
-    for lifelong MAPF. Every ``lns_replan_every`` steps PIBT is rolled out ``lns_window`` steps toward the current goals, the window
-    is refined by ``lns_rounds`` LNS re-plans of ``lns_subset`` agents (windowed space-time A*: an agent's cost
-    is its arrival step, or the window plus its distance left at the window's end), and its first
+    for lifelong MAPF. Every ``lns_replan_every`` steps PIBT is rolled out ``lns_window`` steps toward the current
+    goals, the window is refined by ``lns_rounds`` LNS re-plans of ``lns_subset`` agents (windowed space-time A*:
+    an agent's cost is its arrival step, or the window plus its distance left at the window's end), and its first
     ``lns_replan_every`` steps are executed. Budgets are counts, so episodes are deterministic for a seed."""
 
     lns_window: int = setting(16, "pibt-lns: planning window (steps)")
@@ -199,7 +199,7 @@ def check_choices(obj: Any, error: type[ValueError] = SettingsError) -> None:
         if value is None and f.default is None:  # a field whose default None means "chosen later"
             continue
         if choices is not None and value not in choices:
-            raise error(f"{f.name} must be one of {tuple(choices)}, got {getattr(obj, f.name)!r}")
+            raise error(f"{f.name} must be one of {tuple(choices)}, got {value!r}")
 
 
 def _check_bool(obj: Any, name: str) -> None:

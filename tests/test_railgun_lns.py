@@ -59,8 +59,8 @@ def test_guided_window_rejects_a_bad_guide():
 
 
 def test_policy_guide_with_the_instance_goals_passed_gives_its_default_orders(untrained):
-    # the lifelong path (goals passed, distances from the store) and the one-shot path (the instance's dense
-    # fields) order the same actions for the same goals
+    # the lifelong call (goals passed) and the one-shot call (the instance's goals) order the same actions for
+    # the same goals
     inst = make_instance("random", height=12, width=12, num_agents=10, density=0.15, seed=2, max_episode_steps=64)
     rng = np.random.default_rng(1)
     free = np.flatnonzero(~inst.grid.obstacles.ravel())

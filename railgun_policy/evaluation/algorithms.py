@@ -135,10 +135,11 @@ class AlgoConfig:
         learned: ``checkpoint`` (``"shipped"`` for the packaged weights), ``precision``, the resolved
         `SamplingConfig` fields, ``symmetries`` (when not 1) and, shielded, the `ShieldConfig` fields;
         ``lacam_time`` (lacam, railgun-lacam; railgun-lacam also ``checkpoint``, ``precision``, ``symmetries``
-        when not 1); the `LifelongLaCAMConfig` fields (lacam-lifelong); the `WindowLNSConfig` fields (pibt-lns, railgun-lns, which
-        also stores ``checkpoint``, ``precision``, ``symmetries`` as railgun-lacam);
-        ``ppo_model`` (ppo-decentralized)."""
-        out: dict = {"algo_seed": self.seed}  # (``mode`` resolves the learned algorithms' sampling defaults)
+        when not 1); the `LifelongLaCAMConfig` fields (lacam-lifelong); the `WindowLNSConfig` fields (pibt-lns,
+        railgun-lns, which also stores ``checkpoint``, ``precision``, ``symmetries`` as railgun-lacam);
+        ``ppo_model`` (ppo-decentralized). ``mode`` resolves the learned algorithms' sampling defaults
+        (`sampling_of`)."""
+        out: dict = {"algo_seed": self.seed}
         if algorithm in GUIDED:
             out["checkpoint"] = _checkpoint_label(self.checkpoint)
             out["precision"] = self.precision

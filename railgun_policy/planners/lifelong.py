@@ -292,7 +292,9 @@ def pibt_window(obstacles: np.ndarray, store: DistanceStore, cells: np.ndarray, 
     pibt.continue_from(np.asarray(since_goal, dtype=np.float64) + fraction, goal_cells)
     out = np.empty((steps, len(cur)), dtype=np.int64)
     for s in range(steps):
-        prefs = None if guide is None else check_guide_preferences(guide.preferences(cur[None], goal_cells), 1, len(cur))[0]
+        prefs = None
+        if guide is not None:
+            prefs = check_guide_preferences(guide.preferences(cur[None], goal_cells), 1, len(cur))[0]
         moves = pibt.act_cells(obstacles, cur, goal_cells, store, preferences=prefs)
         cur = cur + MOVES[moves, 0] * w + MOVES[moves, 1]
         out[s] = cur
@@ -321,7 +323,8 @@ class WindowLNS(_RollingHorizon):
     name = "pibt-lns"
 
     def __init__(self, window: int = 16, replan_every: int = 1, lns_rounds: int = 64, subset_size: int = 8,
-                 max_expansions: int = 4000, warm_start: bool = True, seed: int = 0, guide: Guide | None = None) -> None:
+                 max_expansions: int = 4000, warm_start: bool = True, seed: int = 0,
+                 guide: Guide | None = None) -> None:
         for name, value, low in (("window", window, 1), ("replan_every", replan_every, 1), ("lns_rounds", lns_rounds, 0),
                                  ("subset_size", subset_size, 1), ("max_expansions", max_expansions, 1)):
             if int(value) != value or value < low:
@@ -333,9 +336,10 @@ class WindowLNS(_RollingHorizon):
         self.seed = seed
         self._pibt = PIBTPolicy(seed)  # the windows' PIBT (restarted per window; keeps its map tables)
         self.guide = guide
+        # the warm start's extension: the windows' PIBT, or with a guide one under the shield's step-aside rule
+        self._extension_pibt = self._pibt if guide is None else PIBTPolicy(seed, aside=True)
         if guide is not None:
             self.name = "railgun-lns"
-            self._guided_pibt = PIBTPolicy(seed, aside=True)  # the guided extension's (the shield's rules)
         self.reset()
 
     def reset(self, seed: int | None = None) -> None:
@@ -369,7 +373,7 @@ class WindowLNS(_RollingHorizon):
             steps = self.window + 1 - len(rest)
             t0 = time.perf_counter()
             tail = pibt_window(obstacles, store, rest[-1], goal_cells, self._since_goal + len(rest) - 1, steps,
-                               seed + 1, *((self._pibt,) if self.guide is None else (self._guided_pibt, self.guide)))
+                               seed + 1, self._extension_pibt, self.guide)
             if self.guide is not None:
                 self.stats["guide_calls"] += steps
                 self.stats["guide_time"] += time.perf_counter() - t0  # the guided steps: guide and PIBT
