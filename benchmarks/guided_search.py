@@ -17,9 +17,13 @@ solution with the time per guided node; writes ``runs.jsonl`` (resumable), ``sum
         --algos lacam,lacam-aside,railgun-lacam --out runs/guided        # every dev instance (~3.5 h)
 
 ``--guide-share`` should match railgun-lacam's default (`railgun_policy.guide.RAILGUN_LACAM_OPTIONS`); without it
-railgun-lacam runs uncapped (``guide_share=None``), once with the largest budget. Results: docs/guided_search.md.
+railgun-lacam runs uncapped (``guide_share=None``), once with the largest budget. ``railgun-lacam-free`` is
+railgun-lacam, uncapped, on a clock that leaves out the guide's time (`LaCAM.plan`'s ``clock``): what the same
+guide would give if a pass cost nothing (an upper bound for a fast accelerator), to tell whether the guide's
+advice helps at a budget from whether it is affordable there. Results: docs/guided_search.md.
 
-The U-Net runs on one CPU thread unless ``--device cuda``; pass ``--weights`` for another checkpoint.
+The U-Net runs on one CPU thread unless ``--device cuda``, in bf16 as in ``railgun eval`` (``--precision``);
+pass ``--weights`` for another checkpoint.
 """
 
 from __future__ import annotations
@@ -43,7 +47,24 @@ from railgun_policy.planners.lacam import LaCAM  # noqa: E402
 
 POGEMA_SETS = ("01-random", "02-mazes", "03-warehouse", "04-movingai")
 DENSE_SET = "dense-maze32"
-ALGOS = ("lacam", "lacam-aside", "railgun-lacam")
+ALGOS = ("lacam", "lacam-aside", "railgun-lacam", "railgun-lacam-free")
+
+
+class GuideTimeLeftOut:
+    """A guide wrapper whose `clock` is `time.perf_counter` less the seconds spent in the guide so far."""
+
+    def __init__(self, guide) -> None:
+        self.guide, self.spent = guide, 0.0
+
+    def preferences(self, configs, goal_cells=None):
+        t0 = time.perf_counter()
+        try:
+            return self.guide.preferences(configs, goal_cells)
+        finally:
+            self.spent += time.perf_counter() - t0
+
+    def clock(self) -> float:
+        return time.perf_counter() - self.spent
 
 
 def pick(instances, per_cell: int):
@@ -80,6 +101,12 @@ def run_one(inst, algo: str, budget: float, seed: int, policy, guide_share: floa
     t0 = time.perf_counter()
     if algo in ("lacam", "lacam-aside"):
         sol = LaCAM(aside=algo == "lacam-aside").plan(inst, time_limit=budget, seed=seed)
+    elif algo == "railgun-lacam-free":
+        from railgun_policy.guide import GUIDE_DEFAULTS, RAILGUN_LACAM_OPTIONS, PolicyGuide
+
+        guide = GuideTimeLeftOut(PolicyGuide(policy, inst, **GUIDE_DEFAULTS))
+        sol = LaCAM(**{**RAILGUN_LACAM_OPTIONS, "guide_share": None}).plan(
+            inst, time_limit=budget, seed=seed, guide=guide, algo=algo, clock=guide.clock)
     else:
         from railgun_policy.guide import railgun_lacam
 
@@ -224,6 +251,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--weights", default=None, help="policy checkpoint (default: the shipped weights)")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--precision", default="bf16", choices=("bf16", "fp32"), help="U-Net arithmetic (as railgun eval)")
     ap.add_argument("--guide-share", type=float, default=None,
                     help="cap the guide's time at this share of the limit (railgun-lacam then runs once per budget)")
     ap.add_argument("--out", type=Path, required=True)
@@ -246,7 +274,7 @@ def main(argv=None) -> int:
 
         if args.device == "cpu":
             torch.set_num_threads(1)
-        policy = RailgunPolicy.from_pretrained(args.weights, device=args.device)
+        policy = RailgunPolicy.from_pretrained(args.weights, device=args.device, precision=args.precision)
         warm_up()
         instances = load_instances(args.pogema, args.sets.split(","), [int(x) for x in args.dense.split(",")],
                                    args.per_cell)
@@ -261,12 +289,13 @@ def main(argv=None) -> int:
         print(f"{len(instances)} instances, {len(todo)} runs to do", file=sys.stderr)
         with open(runs, "a") as f:
             for k, (inst, a, b, share) in enumerate(todo):
-                if a == "railgun-lacam":
+                if a.startswith("railgun-lacam"):
                     from railgun_policy.guide import PolicyGuide
 
                     PolicyGuide(policy, inst).preferences(  # the first pass at a map size is slower: not timed
                         (inst.starts[:, 0] * inst.grid.width + inst.starts[:, 1])[None])
                 rec = run_one(inst, a, b, args.seed, policy, share)
+                rec["precision"] = args.precision
                 f.write(json.dumps(rec) + "\n")
                 f.flush()
                 recs.append(rec)

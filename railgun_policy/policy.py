@@ -308,13 +308,15 @@ def _shield_config(shield: ShieldConfig | bool | None) -> ShieldConfig | None:
 @dataclass
 class _ShieldState:
     """The shield's per-episode counters: each agent's goal at the last step, best distance to it and steps
-    since that low (``patience``), the agents' last four positions and the step each agent may use the swap
-    rule again (``swap_pause``)."""
+    since that low (``patience``), the step until which it keeps distance preferences (``fallback_hold``),
+    the agents' last four positions and the step each agent may use the swap rule again (``swap_pause``)."""
 
     goals: np.ndarray
     best: np.ndarray
     stall: np.ndarray
     no_swap_until: np.ndarray
+    hold_until: np.ndarray
+    clock: int = 0  # this episode's step: the state's clock, or the calls so far for states without one
     history: list = field(default_factory=list)
     history_t: int = -1
 
@@ -328,19 +330,23 @@ class Episode:
     ``sampling.action_mode="sample"`` draws from the softmax (the shield's preference order is then sampled
     without replacement), ``"argmax"`` takes the most likely action (preferences sorted by probability).
     The shield's settings (`ShieldConfig`): ``distance_weight`` w: the preferences come from the policy's
-    probabilities times ``exp(-w * delta)``, delta in {-1, 0, +1} the change of the agent's distance to its
-    goal by the action (0: the policy alone). ``patience``: an agent whose distance to its goal has not
-    reached a new low for this many steps gets PIBT's distance order as its preferences (ties by the policy's
-    probabilities) until it does; with PIBT's priorities this keeps a stuck agent from waiting forever (0:
-    off). ``swap``: lacam3's swap rule inside PIBT, so two agents facing each other in a corridor exchange
-    places instead of pushing each other back and forth. ``swap_pause``: an agent seen going back and forth
-    between two cells off its goal (A, B, A, B) plans the next ``swap_pause`` steps without the swap rule:
-    pushes and swap retreats can otherwise alternate forever in a corridor (0: never). ``step_aside``: an
-    agent pushed by a higher-priority one takes, after the moves that bring it closer to its own goal, the
-    moves off its pusher's way (`railgun_policy.planners.pibt_step`'s ``aside``). ``rule_switch``: an agent
-    whose distance has not reached a new low for that many steps plans under the other step-aside rule (and
-    switches back and forth every that many steps until it progresses), each switch raising its priority by a
-    random amount, so a group in a livelock gets another rule and another order (0: off).
+    probabilities times ``exp(-w * delta)``, delta in {-1, 0, +1} the change of the agent's distance to its goal by
+    the action (0: the policy alone). ``patience``: an agent whose distance to its goal has not reached a new low
+    for this many steps gets PIBT's distance order as its preferences (ties by the policy's probabilities) until it
+    does; with PIBT's priorities this keeps a stuck agent from waiting forever (0: off). ``fallback_hold``: after
+    the fallback last fired for an agent it keeps the distance order for that many more steps (or until it reaches
+    its goal), so a policy that keeps leading a free agent astray (one step back, one step forward) cannot hold it
+    to a third of its speed. ``swap``: lacam3's swap rule inside PIBT, so two agents facing each other in a
+    corridor exchange places instead of pushing each other back and forth. ``swap_pause``: an agent seen going back
+    and forth between two cells off its goal (A, B, A, B) plans the next ``swap_pause`` steps without the swap rule:
+    pushes and swap retreats can otherwise alternate forever in a corridor (0: never). ``step_aside``: an agent
+    pushed by a higher-priority one takes, after the moves that bring it closer to its own goal, the moves off its
+    pusher's way (`railgun_policy.planners.pibt_step`'s ``aside``). ``rule_switch``: an agent whose distance has not
+    reached a new low for that many steps plans under the other step-aside rule (and switches back and forth every
+    that many steps until it progresses), each switch raising its priority by a random amount, so a group in a
+    livelock gets another rule and another order (0: off); with ``switch_fallback`` every other such period also
+    hands the agent back to the policy's preferences (the fallback and its hold paused), since a group can livelock
+    on distance orders too.
     """
 
     def __init__(self, policy: RailgunPolicy, shield: ShieldConfig | None, sampling: SamplingConfig, seed: int = 0) -> None:
@@ -383,7 +389,8 @@ class Episode:
         if self.priorities is None or len(self.priorities) != len(positions) or s.t == 0:
             self.priorities = initial_priorities(dist_now, rng)
             self.state = _ShieldState(goals=goals.copy(), best=dist_now.copy(), stall=np.zeros(len(goals), np.int64),
-                                      no_swap_until=np.full(len(goals), -1, np.int64))
+                                      no_swap_until=np.full(len(goals), -1, np.int64),
+                                      hold_until=np.full(len(goals), -1, np.int64))
         else:
             # an agent reached its goal if it stands on it, or (lifelong) if it was handed a new one
             st = self.state
@@ -392,9 +399,19 @@ class Episode:
             better = reached | (dist_now < st.best)
             st.best = np.where(better, dist_now, st.best)
             st.stall = np.where(better | (dist_now == 0), 0, st.stall + 1)
+            st.hold_until[reached] = -1
             st.goals = goals.copy()
+            st.clock = s.t if s.t is not None else st.clock + 1
         if patience > 0:
-            stuck = np.flatnonzero(self.state.stall >= patience)
+            stuck_now = self.state.stall >= patience
+            if shield.fallback_hold > 0:
+                st = self.state
+                st.hold_until[stuck_now] = st.clock + shield.fallback_hold
+                stuck_now |= (st.clock < st.hold_until) & (dist_now > 0)
+            if shield.switch_fallback and shield.rule_switch > 0:
+                # every other period of rule_switch steps without a new low goes back to the policy's order
+                stuck_now &= (self.state.stall // shield.rule_switch) % 2 == 0
+            stuck = np.flatnonzero(stuck_now)
             if len(stuck):
                 # actions by ascending distance of the cell they lead to, ties by probability, blocked last
                 key = move_dist[stuck] + 0.5 * (1.0 - probs[stuck])

@@ -59,6 +59,10 @@ class ShieldConfig:
     patience: int = setting(2,
         "steps without a new low of an agent's distance to its goal before it follows PIBT's distance order "
         "(ties by the policy's probabilities) until it makes progress; 0: off")
+    fallback_hold: int = setting(16,
+        "steps an agent keeps PIBT's distance order after the patience fallback last fired for it, even once it "
+        "makes progress again (its goal ends the hold): a policy that keeps leading a free agent off its shortest "
+        "path loses it for a while, not for one step; 0: off")
     distance_weight: float = setting(2.0,
         "w: the preferences are the policy's probabilities times exp(-w * change), change in {-1, 0, +1} the "
         "move's change of the distance to the goal; 0: off")
@@ -74,14 +78,20 @@ class ShieldConfig:
         "steps without a new low of an agent's distance to its goal after which it plans under the other "
         "step-aside rule, switching back and forth every that many steps until it progresses, each switch with "
         "a random raise of its PIBT priority (so a stuck group is reordered); 0: off")
+    switch_fallback: bool = setting(True,
+        "the rule switch alternates the progress fallback too: in every other period of rule_switch steps "
+        "without a new low the agent plans with the policy's preferences instead of the distance order (and "
+        "its fallback hold is suspended), so a group that livelocks on distance orders gets the policy's")
 
     def __post_init__(self) -> None:
         _check_int(self, "patience", minimum=0)
+        _check_int(self, "fallback_hold", minimum=0)
         _check_float(self, "distance_weight", minimum=0.0)
         _check_bool(self, "swap")
         _check_int(self, "swap_pause", minimum=0)
         _check_bool(self, "step_aside")
         _check_int(self, "rule_switch", minimum=0)
+        _check_bool(self, "switch_fallback")
 
 
 @dataclass(frozen=True)

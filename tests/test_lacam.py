@@ -151,6 +151,19 @@ def test_limits_return_status_not_exception():
     assert sol.status == "node_limit" and sol.paths is None and sol.nodes == 2
 
 
+def test_the_search_reads_time_from_the_given_clock():
+    """A clock that stands still never reaches a time limit: the anytime search runs until its refinement
+    turns are spent and reports 0 s; a clock that jumps a second per reading times out at the search's first
+    check, before any solution."""
+    inst = open_instance()
+    still = LaCAM(refine_turns=3).plan(inst, time_limit=1e-9, clock=lambda: 100.0)
+    assert still.solved and still.runtime == 0.0 and still.time_to_first_solution == 0.0
+    validate_solution(inst, still.paths)
+    ticks = itertools.count()
+    jumping = LaCAM().plan(inst, time_limit=0.5, clock=lambda: float(next(ticks)))
+    assert jumping.status == "timeout" and jumping.paths is None
+
+
 def test_determinism_under_seed():
     inst = open_instance(seed=4)
     a = LaCAM(anytime=False).plan(inst, time_limit=10.0, seed=7)

@@ -228,8 +228,9 @@ def _always_stay_policy() -> RailgunPolicy:
 @pytest.mark.parametrize("patience", [1, 2, 4])
 def test_patience_moves_a_policy_that_never_moves(patience):
     """Hand-worked: two agents alone in their rows of an open 2x6 map, 5 cells from their goals, under a policy
-    that always stays. Without patience nobody moves. With patience p an agent waits p steps, then follows its
-    distance order for one move (a new low resets the count), so each cell costs p + 1 steps: arrival 5 (p + 1)."""
+    that always stays. Without patience nobody moves. With patience p (and no fallback hold) an agent waits p
+    steps, then follows its distance order for one move (a new low resets the count), so each cell costs p + 1
+    steps: arrival 5 (p + 1)."""
     from railgun_env import Instance, parse_pogema_map
 
     inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 5]], [[0, 5], [1, 0]])
@@ -241,11 +242,87 @@ def test_patience_moves_a_policy_that_never_moves(patience):
     pol.reset()
     sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
     while not sim.done:
-        sim.step(pol.act(sim, shield=ShieldConfig(patience=patience), sampling=SamplingConfig("argmax")))
+        sim.step(pol.act(sim, shield=ShieldConfig(patience=patience, fallback_hold=0),
+                         sampling=SamplingConfig("argmax")))
     m = sim.metrics()
     assert m["CSR"] == 1.0 and m["makespan"] == 5 * (patience + 1) and m["SoC"] == 2 * 5 * (patience + 1)
     with pytest.raises(ValueError, match="patience"):
         pol.act(sim, shield=ShieldConfig(patience=-1))
+
+
+@pytest.mark.parametrize("patience, hold, arrival",
+                         [(1, 2, 8), (2, 3, 9), (2, 5, 7), (2, 16, 7), (4, 2, 17), (2, 1, 15)])
+def test_fallback_hold_keeps_distance_order_for_hold_steps(patience, hold, arrival):
+    """Hand-worked: the always-stay policy on the open 2x6 map, each agent 5 cells from its goal. With patience p
+    and fallback hold k an agent waits p steps, the fallback fires and holds the distance order for k steps
+    (k moves: the first at the firing step, the last at the step before the hold ends), then the policy waits
+    again: a cycle of p + k steps covers k cells, and the last cycle ends at the goal. Arrival: D + p * ceil(D / k)
+    with D = 5 (e.g. p = 2, k = 3: waits at 0-1, moves 2-4, waits 5-6, moves 7-8, at the goal at step 9). A hold of
+    1 is no hold: 5 (p + 1)."""
+    from railgun_env import Instance, parse_pogema_map
+
+    inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 5]], [[0, 5], [1, 0]])
+    pol = _always_stay_policy()
+    shield = ShieldConfig(patience=patience, fallback_hold=hold)
+    sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
+    while not sim.done:
+        sim.step(pol.act(sim, shield=shield, sampling=SamplingConfig("argmax")))
+    m = sim.metrics()
+    assert m["CSR"] == 1.0 and m["makespan"] == arrival and m["SoC"] == 2 * arrival
+    with pytest.raises(ValueError, match="fallback_hold"):
+        ShieldConfig(fallback_hold=-1)
+
+
+def test_fallback_hold_outlasts_a_blocked_step():
+    """Hand-worked, states given by hand (no clock: one step per call): the always-stay policy, one agent on a
+    1x6 row heading right, patience 2, hold 3. It waits twice; at the third call the fallback fires and holds the
+    distance order for the third to the fifth call: right at the third, at the fourth (one cell further) and at
+    the fifth, although it has not moved since the fourth (held up); at the sixth it is one cell further again (a
+    new low) and the hold is over: the policy's stay."""
+    from railgun_env import parse_pogema_map
+
+    obstacles = parse_pogema_map("......").obstacles
+    goals = np.array([[0, 5]])
+    pol = _always_stay_policy()
+    episode = pol.episode(ShieldConfig(patience=2, fallback_hold=3, rule_switch=0), SamplingConfig("argmax"))
+    seen = [int(episode.act((obstacles, np.array([[0, col]]), goals))[0]) for col in (0, 0, 0, 1, 1, 2)]
+    assert seen == [0, 0, 4, 4, 4, 0]
+
+
+@pytest.mark.parametrize("switch_fallback, arrival", [(False, 15), (True, 25)])
+def test_switch_fallback_hands_stalled_agents_back_to_the_policy(switch_fallback, arrival):
+    """Hand-worked: the always-stay policy on the open 2x6 map, 5 cells to go, patience 2, rule switch 2, no hold.
+    Without switch_fallback each cell costs 3 steps (waits at stall 0 and 1, the fallback moves at stall 2):
+    arrival 15. With it, stalls 2 and 3 are the rule switch's other period, in which the agent plans with the
+    policy's order again (it waits), and the fallback moves it at stall 4: 5 steps a cell, arrival 25."""
+    from railgun_env import Instance, parse_pogema_map
+
+    inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 5]], [[0, 5], [1, 0]])
+    pol = _always_stay_policy()
+    shield = ShieldConfig(patience=2, fallback_hold=0, rule_switch=2, switch_fallback=switch_fallback)
+    sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
+    while not sim.done:
+        sim.step(pol.act(sim, shield=shield, sampling=SamplingConfig("argmax")))
+    m = sim.metrics()
+    assert m["CSR"] == 1.0 and m["makespan"] == arrival
+
+
+@pytest.mark.parametrize("hold, arrivals", [(0, 1), (16, 3)])
+def test_fallback_hold_ends_at_a_new_goal(hold, arrivals):
+    """Hand-worked, lifelong: the always-stay policy on a 1x5 corridor, goals alternating between its ends (4
+    cells apart), patience 2. Without a hold each cell costs 3 steps: the first goal is reached at step 12, the
+    only one in 18 steps. With hold 16 the agent waits 2 steps, then moves 4 (arrival at step 6); the new goal
+    ends the hold, so it waits 2 again: arrivals at 6, 12 and 18. A hold that outlived the goal would give 4."""
+    from railgun_env import Instance, parse_pogema_map
+
+    seq = [[0, 4] if j % 2 == 0 else [0, 0] for j in range(8)]
+    inst = Instance(parse_pogema_map("....."), [[0, 0]], [[0, 4]], goal_sequences=[seq])
+    pol = _always_stay_policy()
+    shield = ShieldConfig(patience=2, fallback_hold=hold)
+    sim = Simulator(inst, collision_system="strict", on_target="restart", max_episode_steps=18)
+    while not sim.done:
+        sim.step(pol.act(sim, shield=shield, sampling=SamplingConfig("argmax")))
+    assert sim.arrivals == arrivals
 
 
 @pytest.mark.parametrize("weight, moves", [(0.0, False), (9.0, False), (11.0, True)])
@@ -294,14 +371,15 @@ def test_act_defaults_shielded_and_unshielded():
     # the shield's defaults (chosen on the dev sets) and its sampling
     pol = RailgunPolicy.from_preset("tiny", device="cpu", seed=0)
     shielded = pol.episode(shield=True)
-    assert asdict(shielded.shield) == {"patience": 2, "distance_weight": 2.0, "swap": True, "swap_pause": 2,
-                                       "step_aside": True, "rule_switch": 16}
+    assert asdict(shielded.shield) == {"patience": 2, "fallback_hold": 16, "distance_weight": 2.0, "swap": True,
+                                       "swap_pause": 2, "step_aside": True, "rule_switch": 16, "switch_fallback": True}
     assert asdict(shielded.sampling) == {"action_mode": "sample", "temperature": 0.3}
     # the paper's unshielded sampling, none of the shield's additions
     unshielded = pol.episode(shield=None)
     assert unshielded.shield is None and asdict(unshielded.sampling) == {"action_mode": "sample", "temperature": 1.0}
     assert asdict(ShieldConfig(patience=0, swap_pause=1, step_aside=False)) == {
-        "patience": 0, "distance_weight": 2.0, "swap": True, "swap_pause": 1, "step_aside": False, "rule_switch": 16}
+        "patience": 0, "fallback_hold": 16, "distance_weight": 2.0, "swap": True, "swap_pause": 1, "step_aside": False,
+        "rule_switch": 16, "switch_fallback": True}
     assert asdict(pol.episode(shield=True, sampling=SamplingConfig("argmax", 0.5)).sampling) == {
         "action_mode": "argmax", "temperature": 0.5}
     for cls, bad in ((SamplingConfig, {"action_mode": "greedy"}), (SamplingConfig, {"temperature": 0.0}),

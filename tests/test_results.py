@@ -95,7 +95,7 @@ def test_stored_settings_are_the_configs_fields():
     shielded = config.run_settings("railgun-shield")
     assert shielded == {"algo_seed": 3, "checkpoint": "shipped", "precision": "bf16", "action_mode": "sample",
                         "temperature": 0.3, "patience": 5, "distance_weight": 2.0, "swap": True, "swap_pause": 2,
-                        "step_aside": True, "rule_switch": 16}
+                        "step_aside": True, "rule_switch": 16, "fallback_hold": 16, "switch_fallback": True}
     # unshielded: the paper's sampling and no shield settings
     assert config.run_settings("railgun") == {"algo_seed": 3, "checkpoint": "shipped", "precision": "bf16",
                                               "action_mode": "sample", "temperature": 1.0}

@@ -25,9 +25,11 @@ def _logits() -> np.ndarray:
 
 def _q_action(rule_switch: int, stall_before: int, step_aside: bool = True) -> int:
     """Q's action at the second step of an episode, with Q's no-progress count set to ``stall_before`` after
-    the first step (the second step counts one more step without progress)."""
+    the first step (the second step counts one more step without progress). The switch of the progress fallback
+    (``switch_fallback``, tests/test_policy.py) is off: a stalled Q keeps PIBT's distance order in every period,
+    so only the step-aside rule changes."""
     policy = RailgunPolicy.from_preset("tiny", device="cpu")
-    episode = policy.episode(ShieldConfig(rule_switch=rule_switch, step_aside=step_aside),
+    episode = policy.episode(ShieldConfig(rule_switch=rule_switch, step_aside=step_aside, switch_fallback=False),
                              SamplingConfig(action_mode="argmax"), seed=0)
     state = (OBSTACLES, POSITIONS, GOALS)
     episode.act(state, logits=_logits())

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from typing import Callable
 
 import numba as nb
 import numpy as np
@@ -171,7 +172,7 @@ class _Search:
     def __init__(self, instance, rng: np.random.Generator, swap: bool, pibt_runs: int, restart_rate: float,
                  aside: bool = False, guide: Guide | None = None, guide_radius: int = 0, guide_refine: bool = True,
                  distance_runs: int = 0, guide_time_cap: float = float("inf"),
-                 priorities: np.ndarray | None = None) -> None:
+                 priorities: np.ndarray | None = None, clock: Callable[[], float] = time.perf_counter) -> None:
         obstacles = instance.grid.obstacles
         h_, w_ = obstacles.shape
         n = instance.num_agents
@@ -198,6 +199,7 @@ class _Search:
         self.guide, self.guide_radius, self.guide_refine = guide, int(guide_radius), bool(guide_refine)
         self.distance_runs = int(distance_runs)
         self.guide_time_cap = float(guide_time_cap)
+        self.clock = clock
         self.no_prefs = np.empty((0, n, 5), dtype=np.int64)
         self.guide_calls = 0  # guide queries (configurations the guide was asked for)
         self.guide_time = 0.0  # seconds spent in the guide
@@ -225,11 +227,12 @@ class _Search:
         n, nbr, rng = self.n, self.nbr, self.rng
         open_, explored = self.open, self.explored
         guided = self.guide is not None  # (a guide call is slow: the clock is read every iteration)
+        clock = self.clock
         for it in range(max_iterations):
             if not open_:
                 return "exhausted"
             self.iterations += 1
-            if (guided or (it & 15) == 0) and time.perf_counter() >= deadline:
+            if (guided or (it & 15) == 0) and clock() >= deadline:
                 return "timeout"
             if node_limit is not None and self.nodes >= node_limit:
                 return "node_limit"
@@ -404,7 +407,8 @@ class LaCAM:
         self.respect_episode_limit = respect_episode_limit
 
     def plan(self, instance, time_limit: float = 1.0, seed: int = 0, node_limit: int | None = None,
-             guide: Guide | None = None, algo: str | None = None, priorities: np.ndarray | None = None) -> Solution:
+             guide: Guide | None = None, algo: str | None = None, priorities: np.ndarray | None = None,
+             clock: Callable[[], float] | None = None) -> Solution:
         """Solve ``instance`` (validated first: `InstanceError` on bad input) within ``time_limit`` seconds
         and at most ``node_limit`` high-level nodes. Never raises for a time-out: the status says so.
         The result is deterministic for a seed (and a deterministic guide) when the search ends by exhaustion,
@@ -416,11 +420,15 @@ class LaCAM:
         ``"guided-lacam"`` with a guide). ``priorities``: ``(N,)`` non-negative integers added to the root's
         PIBT priorities (whose fractional part stays LaCAM's distance order), e.g. a re-planning caller's steps
         since each agent's last goal, so that the plan keeps step-wise PIBT's precedence of long-waiting agents.
+        ``clock``: the seconds the time limit, ``runtime`` and the anytime trace are read from (default
+        `time.perf_counter`; the guide's own time is always measured on that), e.g. a clock that leaves out the
+        guide's time, to ask what a guide of no cost would give (``benchmarks/guided_search.py``).
 
         ``info`` holds ``iterations``, ``explored``, ``anytime`` (``(seconds, soc, makespan)`` of the first
         solution and of each improvement: about what a shorter time limit would have returned) and, with a
         guide, `_Search.guide_info`'s counters, overall and up to the first solution (``first_solution_guide``)."""
-        t0 = time.perf_counter()
+        now = clock or time.perf_counter
+        t0 = now()
         instance.validate(require_distinct_goals=True)
         if guide is not None and not isinstance(guide, Guide):
             raise TypeError(f"guide must have a preferences(configs) method (planners.guide.Guide), got {type(guide)}")
@@ -431,7 +439,7 @@ class LaCAM:
                          guide_radius=self.guide_radius, guide_refine=self.guide_refine,
                          distance_runs=self.distance_runs,
                          guide_time_cap=float("inf") if self.guide_share is None else self.guide_share * float(time_limit),
-                         priorities=_check_priorities(priorities, instance.num_agents))
+                         priorities=_check_priorities(priorities, instance.num_agents), clock=now)
         goals, w = instance.goals, search.w
 
         def to_paths(cells: np.ndarray) -> np.ndarray:
@@ -446,8 +454,8 @@ class LaCAM:
         if reason != "goal":
             info = {"iterations": search.iterations, "explored": len(search.explored), **search.guide_info()}
             status = "no_solution" if reason == "exhausted" else reason
-            return Solution(status, runtime=time.perf_counter() - t0, nodes=search.nodes, algo=name, info=info)
-        t_first = time.perf_counter() - t0
+            return Solution(status, runtime=now() - t0, nodes=search.nodes, algo=name, info=info)
+        t_first = now() - t0
         first_guide = search.guide_info()
         best = Solution.from_paths(to_paths(search.goal_cells()), goals)
         first_soc = best.soc
@@ -457,7 +465,7 @@ class LaCAM:
         if self.anytime:
             use_lns = self.lns and search.n > 1
             turns = 0
-            while time.perf_counter() < deadline and not search.exhausted:
+            while now() < deadline and not search.exhausted:
                 if node_limit is not None and search.nodes >= node_limit:
                     break
                 if self.refine_turns is not None and turns >= self.refine_turns:
@@ -470,7 +478,7 @@ class LaCAM:
                     if key(cand) < key(best):
                         best = cand
                         refiner = None
-                        anytime.append((time.perf_counter() - t0, best.soc, best.makespan))
+                        anytime.append((now() - t0, best.soc, best.makespan))
                 if not use_lns or search.exhausted or reason in ("timeout", "node_limit"):
                     continue
                 if refiner is None:
@@ -478,15 +486,15 @@ class LaCAM:
                     refiner = LNSRefiner(cells, search.dist, search.goal_cell, search.nbr, w, rng, self.lns_subset,
                                          deadline_step=deadline_step)
                     for _ in range(self.full_replans):  # prioritized planning of everyone, kept if better
-                        if time.perf_counter() < deadline:
+                        if now() < deadline:
                             refiner.replan_all()
                 for _ in range(self.slice_rounds):
-                    if time.perf_counter() >= deadline:
+                    if now() >= deadline:
                         break
                     refiner.step(1)
                 if (refiner.lateness, refiner.cost) < key(best)[:2]:
                     best = Solution.from_paths(to_paths(refiner.paths()), goals)
-                    anytime.append((time.perf_counter() - t0, best.soc, best.makespan))
+                    anytime.append((now() - t0, best.soc, best.makespan))
         optimal_sol = lacam_g if search.exhausted else None
         info = {"iterations": search.iterations, "explored": len(search.explored), "lacam_sum_of_loss": lacam_g,
                 "anytime": anytime, **search.guide_info()}
@@ -495,7 +503,7 @@ class LaCAM:
         if refiner is not None:
             info.update(lns_rounds=refiner.rounds, lns_accepted=refiner.accepted)
         best.optimal = optimal_sol is not None and best.sum_of_loss <= optimal_sol
-        best.runtime = time.perf_counter() - t0
+        best.runtime = now() - t0
         best.time_to_first_solution = t_first
         best.nodes = search.nodes
         best.first_soc = first_soc
