@@ -316,7 +316,7 @@ class _ShieldState:
     stall: np.ndarray
     no_swap_until: np.ndarray
     hold_until: np.ndarray
-    clock: int = 0  # this episode's step: the state's clock, or the calls so far for states without one
+    clock: int  # this episode's step: the state's clock, or the calls so far for states without one
     history: list = field(default_factory=list)
     history_t: int = -1
 
@@ -390,7 +390,8 @@ class Episode:
             self.priorities = initial_priorities(dist_now, rng)
             self.state = _ShieldState(goals=goals.copy(), best=dist_now.copy(), stall=np.zeros(len(goals), np.int64),
                                       no_swap_until=np.full(len(goals), -1, np.int64),
-                                      hold_until=np.full(len(goals), -1, np.int64))
+                                      hold_until=np.full(len(goals), -1, np.int64),
+                                      clock=s.t if s.t is not None else 0)
         else:
             # an agent reached its goal if it stands on it, or (lifelong) if it was handed a new one
             st = self.state
@@ -401,16 +402,17 @@ class Episode:
             st.stall = np.where(better | (dist_now == 0), 0, st.stall + 1)
             st.hold_until[reached] = -1
             st.goals = goals.copy()
-            st.clock = s.t if s.t is not None else st.clock + 1
+            st.clock = s.t if s.t is not None else st.clock + 1  # states without a clock count one step per call
+        st = self.state
+        # the rule switch's other period: stalls rule_switch..2 rule_switch - 1, 3 rule_switch.., ...
+        other_period = (st.stall // shield.rule_switch) % 2 == 1 if shield.rule_switch > 0 else None
         if patience > 0:
-            stuck_now = self.state.stall >= patience
-            if shield.fallback_hold > 0:
-                st = self.state
+            stuck_now = st.stall >= patience
+            if shield.fallback_hold > 0:  # (reaching the goal has cleared an agent's hold)
                 st.hold_until[stuck_now] = st.clock + shield.fallback_hold
-                stuck_now |= (st.clock < st.hold_until) & (dist_now > 0)
-            if shield.switch_fallback and shield.rule_switch > 0:
-                # every other period of rule_switch steps without a new low goes back to the policy's order
-                stuck_now &= (self.state.stall // shield.rule_switch) % 2 == 0
+                stuck_now |= st.clock < st.hold_until
+            if other_period is not None and shield.switch_fallback:
+                stuck_now &= ~other_period  # that period goes back to the policy's order
             stuck = np.flatnonzero(stuck_now)
             if len(stuck):
                 # actions by ascending distance of the cell they lead to, ties by probability, blocked last
@@ -418,17 +420,15 @@ class Episode:
                 prefs[stuck] = np.argsort(key, axis=1, kind="stable")
         swap_mask = np.full(len(positions), bool(shield.swap))
         if shield.swap and shield.swap_pause > 0:
-            # states without a clock (observations, tuples) count one step per call
-            t = s.t if s.t is not None else self.state.history_t + 1
-            swap_mask &= self._swap_allowed(t, positions, goals, shield.swap_pause)
+            swap_mask &= self._swap_allowed(st.clock, positions, goals, shield.swap_pause)
         aside_mask = np.full(len(positions), bool(shield.step_aside))
-        if shield.rule_switch > 0:
+        if other_period is not None:
             # A group stuck in a livelock under one rule is seldom stuck under the other: an agent without
             # progress for rule_switch steps switches the step-aside rule, and again every rule_switch steps;
             # at each switch its priority rises by a random amount below rule_switch, which reorders the
             # stuck agents among themselves (their priorities otherwise all grow by one per step, in a fixed order)
-            stall = self.state.stall
-            aside_mask ^= (stall // shield.rule_switch) % 2 == 1
+            stall = st.stall
+            aside_mask ^= other_period
             switching = (stall > 0) & (stall % shield.rule_switch == 0)
             if switching.any():
                 self.priorities = self.priorities + np.where(switching, rng.random(len(stall)) * shield.rule_switch, 0.0)
