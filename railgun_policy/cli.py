@@ -68,6 +68,10 @@ def add_train_parser(sub) -> None:
 
     _module_command(sub, "train", "train the U-Net on expert data", train)
     _module_command(sub, "plot-log", "draw a training run's loss and accuracy (log.csv) into a PNG", training_plot)
+    from . import interpolate
+
+    _module_command(sub, "interpolate", "interpolate the weights of two checkpoints of one network (a model soup)",
+                    interpolate)
 
 
 def add_eval_parser(sub) -> None:
