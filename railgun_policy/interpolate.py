@@ -1,15 +1,16 @@
 """Weight interpolation of two checkpoints of one network ("model soup"): ``w * A + (1 - w) * B``.
 
-Two checkpoints where one was fine-tuned from the other lie in one basin of the loss, and points between them
-can keep the strengths of both (Wortsman et al., "Model soups", ICML 2022). Here the shipped weights were
-fine-tuned from the earlier ones: the earlier ones act better without the shield, the later ones with it.
+A checkpoint and one fine-tuned from it lie in one basin of the loss, and points between them can keep
+strengths of both (weight-space ensembles, WiSE-FT: Wortsman et al., CVPR 2022); measured on the shipped
+weights and their predecessor in docs/training.md ("Weight interpolation").
 
     railgun interpolate /path/to/earlier shipped --weight 0.5 --out runs/soup-0.5
 
 Both checkpoints must have the same U-Net config and feature set. Floating-point tensors (weights, biases,
 BatchNorm's running statistics) are interpolated; integer buffers (BatchNorm's batch counters, which inference
-does not read) are taken from the first checkpoint. The result's ``config.json`` is the second checkpoint's,
-with ``"interpolation"`` recording both sources (path and SHA-256 of the weights) and the weight."""
+does not read) are taken from the first checkpoint. The result's ``config.json`` records the weight and both
+sources under ``"interpolation"`` (path, SHA-256 of the weights, and each source's own training record and
+metrics, which describe that source, not the result); its other entries come from the second checkpoint."""
 
 from __future__ import annotations
 
@@ -61,12 +62,15 @@ def interpolate_checkpoints(first: str | Path | None, second: str | Path | None,
         raise CheckpointError(f"cannot interpolate {folders[0]} and {folders[1]}: {exc}") from exc
     policy = RailgunPolicy.from_pretrained(folders[1])
     policy.model.load_state_dict(state, strict=True)
-    meta = {k: v for k, v in cfg_b.items() if k not in ("format", "railgun_version", "model", "feature_set")}
-    meta["interpolation"] = {
-        "weight_of_first": float(weight),
-        "first": {"checkpoint": checkpoint_label(first), "sha256": file_sha256(folders[0] / "model.safetensors")},
-        "second": {"checkpoint": checkpoint_label(second), "sha256": file_sha256(folders[1] / "model.safetensors")},
-    }
+    own = ("format", "railgun_version", "model", "feature_set", "train", "metrics", "interpolation")
+    meta = {k: v for k, v in cfg_b.items() if k not in own}
+
+    def source(name, folder, cfg):
+        kept = {k: cfg[k] for k in ("train", "metrics", "interpolation") if k in cfg}
+        return {"checkpoint": checkpoint_label(name), "sha256": file_sha256(folder / "model.safetensors"), **kept}
+
+    meta["interpolation"] = {"weight_of_first": float(weight), "first": source(first, folders[0], cfg_a),
+                             "second": source(second, folders[1], cfg_b)}
     policy.meta = meta
     return policy.save(out)
 

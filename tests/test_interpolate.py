@@ -34,6 +34,7 @@ def test_interpolated_tensors_are_the_weighted_mean(tmp_path):
     assert record["weight_of_first"] == 0.25
     assert record["first"]["sha256"] == file_sha256(a / "model.safetensors")
     assert record["second"]["sha256"] == file_sha256(b / "model.safetensors")
+    assert "metrics" not in config  # the sources' metrics describe the sources, and stay under "interpolation"
     RailgunPolicy.from_pretrained(out)  # loads as any checkpoint
 
 
