@@ -20,7 +20,8 @@ import torch
 
 from railgun_env.files import file_sha256
 
-from .policy import CheckpointError, RailgunPolicy, checkpoint_folder, checkpoint_label, load_checkpoint
+from .policy import CheckpointError, checkpoint_folder, checkpoint_label, load_checkpoint, save_checkpoint
+from .unet import UNet, UNetConfig
 
 
 def interpolate_state(first: dict[str, torch.Tensor], second: dict[str, torch.Tensor],
@@ -60,8 +61,8 @@ def interpolate_checkpoints(first: str | Path | None, second: str | Path | None,
         state = interpolate_state(state_a, state_b, float(weight))
     except ValueError as exc:
         raise CheckpointError(f"cannot interpolate {folders[0]} and {folders[1]}: {exc}") from exc
-    policy = RailgunPolicy.from_pretrained(folders[1])
-    policy.model.load_state_dict(state, strict=True)
+    model = UNet(UNetConfig.from_dict(cfg_b["model"]))
+    model.load_state_dict(state, strict=True)
     own = ("format", "railgun_version", "model", "feature_set", "train", "metrics", "interpolation")
     meta = {k: v for k, v in cfg_b.items() if k not in own}
 
@@ -71,8 +72,7 @@ def interpolate_checkpoints(first: str | Path | None, second: str | Path | None,
 
     meta["interpolation"] = {"weight_of_first": float(weight), "first": source(first, folders[0], cfg_a),
                              "second": source(second, folders[1], cfg_b)}
-    policy.meta = meta
-    return policy.save(out)
+    return save_checkpoint(out, model, cfg_b["feature_set"]["name"], meta)
 
 
 # ------------------------------------------------------------------------------------------ command line
