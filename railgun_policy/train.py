@@ -31,7 +31,7 @@ from torch.utils.data import DataLoader, DistributedSampler, RandomSampler
 
 from railgun_env.files import atomic_write
 
-from .data.dataset import ExpertDataset
+from .data.dataset import ExpertDataset, SizeBatchSampler
 from .data.generate import DatasetError
 from .data.presets import LIFELONG_TEACHERS
 from .policy import CheckpointError, RailgunPolicy
@@ -58,6 +58,8 @@ class TrainConfig:
     bf16: bool = setting(True, "bfloat16 autocast, CPU and CUDA; off: fp32")
     channels_last: bool = setting(True, "channels-last memory format")
     augment: bool = setting(True, "a random symmetry of the square per training sample")
+    size_batches: bool = setting(True, "batches of samples of similar map size (less padding on data of mixed "
+                                       "sizes; no effect where all maps have one size)")
     workers: int = setting(2, "DataLoader workers")
     val_fraction: float = setting(0.1, "fraction of the maps held out for validation and the rollout check")
     max_steps_per_epoch: int | None = setting(None, "stop each epoch after this many optimizer steps")
@@ -251,21 +253,27 @@ def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
         start_epoch, step, best = state["epoch"] + 1, state["step"], state["best"]
     ddp_model = torch.nn.parallel.DistributedDataParallel(model) if distributed else model
 
-    sampler = (DistributedSampler(train_ds, world, rank, shuffle=True, seed=cfg.seed) if distributed
-               else RandomSampler(train_ds, generator=torch.Generator().manual_seed(cfg.seed)))
-    loader = DataLoader(train_ds, batch_size=cfg.batch_size, sampler=sampler, num_workers=cfg.workers,
-                        drop_last=len(train_ds) >= cfg.batch_size * world, persistent_workers=False)
+    drop_last = len(train_ds) >= cfg.batch_size * world
+    extents = train_ds.sample_extents()
+    if cfg.size_batches and len(np.unique(extents)) > 1:
+        sampler = SizeBatchSampler(extents, cfg.batch_size, cfg.seed, drop_last, rank=rank, world=world)
+        loader = DataLoader(train_ds, batch_sampler=sampler, num_workers=cfg.workers, persistent_workers=False)
+    else:
+        sampler = (DistributedSampler(train_ds, world, rank, shuffle=True, seed=cfg.seed) if distributed
+                   else RandomSampler(train_ds, generator=torch.Generator().manual_seed(cfg.seed)))
+        loader = DataLoader(train_ds, batch_size=cfg.batch_size, sampler=sampler, num_workers=cfg.workers,
+                            drop_last=drop_last, persistent_workers=False)
     val_loader = DataLoader(val_ds, batch_size=cfg.batch_size, shuffle=False, num_workers=0)
     steps_per_epoch = len(loader) if cfg.max_steps_per_epoch is None else min(len(loader), cfg.max_steps_per_epoch)
     total_steps = steps_per_epoch * cfg.epochs
     autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
     row: dict = {}
     for epoch in range(start_epoch, cfg.epochs):
-        if distributed:
+        if isinstance(sampler, (SizeBatchSampler, DistributedSampler)):
             sampler.set_epoch(epoch)
-        train_ds.set_epoch(epoch)
-        if not distributed:
+        else:
             sampler.generator.manual_seed(cfg.seed + epoch)
+        train_ds.set_epoch(epoch)
         ddp_model.train()
         t0, seen, loss_sum, correct_sum, cells_sum = time.perf_counter(), 0, 0.0, 0, 0
         bar = tqdm(total=steps_per_epoch, desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress or rank != 0)

@@ -492,3 +492,39 @@ def test_mixed_sizes_train_in_one_padded_batch(tmp_path):
         pad[:hb, :wb] = False
         assert bool((x[b, ds.feature_set.obstacle_channel][pad] == 1).all())
         assert bool((x[b][:, pad].abs().sum(0) == 1).all())  # only the obstacle channel is set in the pad
+
+
+def test_size_batches_cover_every_sample_once_and_group_similar_sizes():
+    """Extents 16..64 in random order, batches of 8, pools of 4 batches: every index once per epoch, each batch
+    inside one pool's sorted run (so its extents span less than a random batch's), epochs differ, a seed repeats;
+    two ranks split the batches between them."""
+    from railgun_policy.data.dataset import SizeBatchSampler
+
+    rng = np.random.default_rng(0)
+    extents = rng.integers(16, 65, size=203)
+    sampler = SizeBatchSampler(extents, batch_size=8, seed=1, pool=4)
+    batches = list(sampler)
+    assert len(batches) == len(sampler) == 26  # 6 pools of 32 samples (4 batches each), then 11: 8 + 3
+    flat = sorted(i for b in batches for i in b)
+    assert flat == list(range(203))
+    spread = np.mean([np.ptp(extents[b]) for b in batches if len(b) == 8])
+    random_spread = np.mean([np.ptp(extents[rng.permutation(203)[:8]]) for _ in range(200)])
+    assert spread < 0.5 * random_spread
+    assert list(SizeBatchSampler(extents, batch_size=8, seed=1, pool=4)) == batches
+    sampler.set_epoch(1)
+    assert list(sampler) != batches
+    dropped = SizeBatchSampler(extents, batch_size=8, seed=1, pool=4, drop_last=True)
+    assert len(list(dropped)) == len(dropped) == 25 and all(len(b) == 8 for b in dropped)
+    ranks = [list(SizeBatchSampler(extents, 8, seed=1, pool=4, rank=r, world=2)) for r in (0, 1)]
+    assert [len(r) for r in ranks] == [13, 13] and sorted(i for r in ranks for b in r for i in b) == list(range(203))
+
+
+def test_sample_extents_follow_the_maps(tmp_path):
+    out = tmp_path / "mix"
+    generate_dataset(get_preset("tiny-mix"), out, seed=0, workers=1, progress=False)
+    ds = ExpertDataset(out, split="all", augment=True)
+    extents = ds.sample_extents()
+    assert len(extents) == len(ds)
+    for i in range(0, len(ds), 7):
+        e, _ = ds.locate(i)
+        assert extents[i] == max(ds.episodes[e].obstacles.shape) == max(ds[i][0].shape[1:])

@@ -269,8 +269,8 @@ def test_a_rival_policy_gives_the_labels_where_its_episode_reaches_more_goals(tm
     with pytest.raises(Exception, match="other settings"):
         generate_dataset(preset, out, workers=1, progress=False)  # the same folder without the rival is refused
     from railgun_policy.data import DatasetError
-    with pytest.raises(DatasetError, match="lifelong preset"):
-        generate_dataset(get_preset("tiny"), tmp_path / "m", workers=1, progress=False, rival="shipped")
+    with pytest.raises(DatasetError, match="one rival episode"):  # K rollouts per instance are MAPF's
+        generate_dataset(preset, tmp_path / "k", workers=1, progress=False, rival="shipped", rival_rollouts=2)
 
 
 def test_cli_generates_lifelong_labels_and_names_what_it_made(tmp_path, capsys):
@@ -282,8 +282,9 @@ def test_cli_generates_lifelong_labels_and_names_what_it_made(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "labelled states" in printed and "teacher throughput" in printed and "rival" in printed
     assert (out / "held-out.jsonl").exists()
-    with pytest.raises(SystemExit, match="lifelong preset"):
-        main(["data", "generate", "--preset", "tiny", "--rival", "shipped", "--out", str(tmp_path / "m"), "--workers", "1"])
+    with pytest.raises(SystemExit, match="needs --rival"):
+        main(["data", "generate", "--preset", "tiny", "--rival-rollouts", "2", "--out", str(tmp_path / "m"),
+              "--workers", "1"])
 
 
 def test_lifelong_runs_default_to_the_shipped_lifelong_model(tmp_path):

@@ -240,3 +240,20 @@ def test_log_of_an_older_run_keeps_its_columns(tmp_path):
     _append_csv(log, {"epoch": 2, "val_acc": 0.6, "rollout_CSR": 0.5, "rollout_CSR_unshielded": 0.25})
     _append_csv(log, {"epoch": 3, "val_acc": 0.7})
     assert log.read_text().splitlines() == ["epoch,val_acc,rollout_CSR", "1,0.5,1.0", "2,0.6,0.5", "3,0.7,"]
+
+
+def test_a_run_on_mixed_map_sizes_uses_size_batches(tmp_path):
+    """On data of several map sizes an epoch is the size sampler's batches (each of one pool's sorted run);
+    with size_batches off, the random sampler's."""
+    from railgun_policy.data.dataset import ExpertDataset, SizeBatchSampler
+
+    out = tmp_path / "mix"
+    generate_dataset(get_preset("tiny-mix"), out, seed=0, workers=1, progress=False)
+    ds = ExpertDataset(out, "train", augment=True)
+    assert len(set(ds.sample_extents().tolist())) > 1
+    cfg = TrainConfig(data=str(out), out=str(tmp_path / "run"), preset="tiny", epochs=1, batch_size=8, workers=0,
+                      rollout_instances=0, warmup_steps=1)
+    row = train(cfg, progress=False)
+    assert row["step"] == len(SizeBatchSampler(ds.sample_extents(), 8, drop_last=len(ds) >= 8))
+    plain = train(replace(cfg, out=str(tmp_path / "plain"), size_batches=False), progress=False)
+    assert plain["step"] == len(ds) // 8

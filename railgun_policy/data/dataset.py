@@ -164,6 +164,11 @@ class ExpertDataset(Dataset):
     def __len__(self) -> int:
         return int(self._offsets[-1])
 
+    def sample_extents(self) -> np.ndarray:
+        """``(len(self),)`` int64: each sample's map extent, ``max(height, width)`` (a symmetry keeps it)."""
+        extents = np.array([max(e.obstacles.shape) for e in self.episodes], dtype=np.int64)
+        return np.repeat(extents, np.diff(self._offsets))
+
     def set_epoch(self, epoch: int) -> None:
         """Change the augmentation draw (call once per epoch, before iterating)."""
         self.epoch = int(epoch)
@@ -265,3 +270,51 @@ class ExpertDataset(Dataset):
         target[bi, p[:, 0], p[:, 1]] = a
         mask[bi, p[:, 0], p[:, 1]] = True
         return feats, target, mask
+
+
+class SizeBatchSampler(torch.utils.data.Sampler):
+    """Batches of samples of similar map size, for data of mixed sizes (``mix``): a batch is padded to its largest
+    map, so random batches of maps 16-64 cells a side pay for 64x64 nearly every step.
+
+    Each epoch (`set_epoch`) the sample indices are shuffled, cut into pools of ``pool`` batches, each pool sorted
+    by map extent (`ExpertDataset.sample_extents`) and cut into batches, and the batches shuffled. Every sample
+    appears once per epoch (``drop_last``: the pools' incomplete last batches are left out); with ``world`` > 1
+    processes rank ``rank`` takes every ``world``-th batch. Reproducible for ``(seed, epoch)``."""
+
+    def __init__(self, extents: np.ndarray, batch_size: int, seed: int = 0, drop_last: bool = False, pool: int = 32,
+                 rank: int = 0, world: int = 1) -> None:
+        if batch_size < 1 or pool < 1:
+            raise ValueError(f"batch_size and pool must be >= 1, got {batch_size} and {pool}")
+        self.extents = np.asarray(extents, dtype=np.int64)
+        self.batch_size, self.seed, self.drop_last, self.pool = int(batch_size), int(seed), drop_last, int(pool)
+        self.rank, self.world = int(rank), int(world)
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def batches(self) -> list[np.ndarray]:
+        """This epoch's batches (all ranks'), in order."""
+        rng = np.random.default_rng([self.seed, self.epoch, 0x5A5A])
+        order = rng.permutation(len(self.extents))
+        span = self.batch_size * self.pool
+        out: list[np.ndarray] = []
+        for start in range(0, len(order), span):
+            chunk = order[start:start + span]
+            chunk = chunk[np.argsort(self.extents[chunk], kind="stable")]
+            for b in range(0, len(chunk), self.batch_size):
+                batch = chunk[b:b + self.batch_size]
+                if len(batch) == self.batch_size or not self.drop_last:
+                    out.append(batch)
+        return [out[i] for i in rng.permutation(len(out))]
+
+    def __iter__(self):
+        for batch in self.batches()[self.rank::self.world]:
+            yield batch.tolist()
+
+    def __len__(self) -> int:
+        n, span = len(self.extents), self.batch_size * self.pool
+        full, rest = divmod(n, span)
+        per_pool = span // self.batch_size
+        total = full * per_pool + (rest // self.batch_size + (0 if self.drop_last or rest % self.batch_size == 0 else 1))
+        return len(range(self.rank, total, self.world))

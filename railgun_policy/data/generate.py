@@ -239,9 +239,11 @@ def solve_instance(instance: Instance, preset: DatasetPreset, seed: int) -> Traj
 
 
 def generate_shard(preset: DatasetPreset, map_index: int, seed: int, out_dir: str | Path, grid: Grid | None = None,
-                   rival: str | None = None) -> dict:
-    """Build, solve and write the shard of one map (``grid``: that map, for given maps; ``rival``: a lifelong
-    preset's rival policy checkpoint, `railgun_policy.data.lifelong.lifelong_episodes`); returns its statistics."""
+                   rival: str | None = None, rival_rollouts: int = 1) -> dict:
+    """Build, solve and write the shard of one map (``grid``: that map, for given maps; ``rival``: a policy
+    checkpoint whose shielded episodes compete with the teacher, ``rival_rollouts`` of them per MAPF instance:
+    `railgun_policy.data.lifelong.lifelong_episodes`, `railgun_policy.data.expert_iteration.compete`); returns its
+    statistics."""
     from railgun_policy.planners.warmup import warm_up
 
     warm_up()  # once per process: compiling must not eat the expert's time limit
@@ -254,11 +256,23 @@ def generate_shard(preset: DatasetPreset, map_index: int, seed: int, out_dir: st
                                             None if rival is None else load_rival(rival))
         atomic_write_text(episodes_file(out_dir, map_index), json.dumps({"map_index": map_index, "episodes": episodes}) + "\n")
     else:
-        trajs = []
+        trajs, episodes = [], []
+        policy = None
+        if rival is not None:
+            from .expert_iteration import compete
+            from .lifelong import load_rival
+
+            policy = load_rival(rival)
         for agents, inst_seed in scenarios:
             starts, goals = sample_starts_goals(grid, agents, np.random.default_rng(inst_seed))
             inst = Instance(grid, starts, goals, name=grid.name, seed=inst_seed)
-            trajs.append(solve_instance(inst, preset, inst_seed))
+            traj = solve_instance(inst, preset, inst_seed)
+            if policy is not None:
+                traj, stats = compete(inst, traj, policy, rival_rollouts, preset.max_horizon)
+                episodes.append(stats)
+            trajs.append(traj)
+        if policy is not None:
+            atomic_write_text(episodes_file(out_dir, map_index), json.dumps({"map_index": map_index, "episodes": episodes}) + "\n")
     size = Shard(grid, trajs).save(Path(out_dir) / shard_name(map_index))
     return shard_stats(trajs, size)
 
@@ -338,11 +352,13 @@ def generate_dataset(
     on_shard: Callable[[int], None] | None = None,
     grids: dict[str, Grid] | None = None,
     rival: str | None = None,
+    rival_rollouts: int = 1,
 ) -> dict:
     """Generate (or finish generating) a dataset into ``out_dir``; returns the manifest.
 
     ``rival``: a policy checkpoint folder (``"shipped"``: the packaged weights) whose shielded episodes compete
-    with a lifelong preset's teacher for the labels (recorded with its SHA-256 in ``settings.json``).
+    with the teacher for the labels (recorded with its SHA-256 in ``settings.json``): one per lifelong scenario,
+    ``rival_rollouts`` per MAPF instance (expert iteration, `railgun_policy.data.expert_iteration`).
     ``grids``: the user's maps for a ``map_kind="files"`` preset (`map_sources`, `preset_for_maps`); they are
     copied to ``out_dir/maps.json``. Shards already on disk are kept; the manifest (counts, solver settings,
     statistics) is written once every shard exists. ``on_shard`` is called with the map index of each shard this
@@ -350,6 +366,11 @@ def generate_dataset(
     """
     from tqdm.auto import tqdm
 
+    if isinstance(rival_rollouts, bool) or not isinstance(rival_rollouts, int) or rival_rollouts < 1:
+        raise DatasetError(f"rival_rollouts must be an integer >= 1, got {rival_rollouts!r}")
+    if rival_rollouts != 1 and (rival is None or preset.mode == "lifelong"):
+        raise DatasetError("--rival-rollouts K needs --rival and a MAPF preset (a lifelong scenario has one rival "
+                           "episode)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if preset.mode == "lifelong":
@@ -361,8 +382,6 @@ def generate_dataset(
                   "time_limit": preset.time_limit, "deterministic": preset.deterministic}
     settings = {"format": "railgun-dataset-v1", "preset": preset.to_json(), "seed": seed, "expert": expert}
     if rival is not None:
-        if preset.mode != "lifelong":
-            raise DatasetError("a rival policy competes with the lifelong teacher: it needs a lifelong preset")
         from railgun_env.files import file_sha256
 
         from ..policy import checkpoint_folder, checkpoint_label
@@ -373,6 +392,8 @@ def generate_dataset(
             raise DatasetError(f"--rival {rival}: no model.safetensors in {folder}")
         rival = checkpoint_label(rival)
         settings["rival"] = {"path": rival, "sha256": digest}
+        if preset.mode != "lifelong":
+            settings["rival"]["rollouts"] = rival_rollouts
     if preset.map_kind == "files":
         if grids is None or list(grids) != list(preset.map_names):
             raise DatasetError("a preset of given maps needs those maps (grids=map_sources(...)) in its order")
@@ -395,14 +416,14 @@ def generate_dataset(
     try:
         grid_of = (lambda m: grids[preset.map_names[m]]) if preset.map_kind == "files" else (lambda m: None)
         if ray_address is not None:
-            _run_ray(preset, todo, seed, out, ray_address, finished, grid_of, rival)
+            _run_ray(preset, todo, seed, out, ray_address, finished, grid_of, rival, rival_rollouts)
         elif workers <= 1:
             for m in todo:
-                generate_shard(preset, m, seed, out, grid_of(m), rival)
+                generate_shard(preset, m, seed, out, grid_of(m), rival, rival_rollouts)
                 finished(m)
         else:
             with worker_pool(workers) as pool:
-                futures = {pool.submit(generate_shard, preset, m, seed, out, grid_of(m), rival): m for m in todo}
+                futures = {pool.submit(generate_shard, preset, m, seed, out, grid_of(m), rival, rival_rollouts): m for m in todo}
                 for f in as_completed(futures):
                     f.result()
                     finished(futures[f])
@@ -412,14 +433,14 @@ def generate_dataset(
 
 
 def _run_ray(preset: DatasetPreset, todo: list[int], seed: int, out: Path, address: str,
-             finished: Callable[[int], None], grid_of, rival: str | None = None) -> None:
+             finished: Callable[[int], None], grid_of, rival: str | None = None, rival_rollouts: int = 1) -> None:
     try:
         import ray
     except ImportError as exc:
         raise DatasetError("--ray needs the optional extra: pip install 'railgun[ray]'") from exc
     ray.init(address=None if address == "local" else address, ignore_reinit_error=True)
     remote = ray.remote(generate_shard)
-    pending = {remote.remote(preset, m, seed, str(out), grid_of(m), rival): m for m in todo}
+    pending = {remote.remote(preset, m, seed, str(out), grid_of(m), rival, rival_rollouts): m for m in todo}
     while pending:
         done, _ = ray.wait(list(pending), num_returns=1)
         ray.get(done)
@@ -467,6 +488,10 @@ def write_manifest(out: Path, preset: DatasetPreset, settings: dict, elapsed: fl
         from .lifelong import teacher_throughput
 
         manifest["teacher_throughput"] = teacher_throughput([episodes_file(out, m) for m in range(preset.num_maps)])
+    elif "rival" in settings:
+        from .expert_iteration import rival_summary
+
+        manifest["rival_labels"] = rival_summary([episodes_file(out, m) for m in range(preset.num_maps)])
     if elapsed is not None:
         manifest["last_run_seconds"] = elapsed
     atomic_write_text(out / MANIFEST_FILE, json.dumps(manifest, indent=2) + "\n")
@@ -500,8 +525,12 @@ def add_arguments(ap) -> None:
                     help="also write OUT/held-out.jsonl: K instances per map and agent count that are not in the "
                          "training data (for railgun solve / eval before and after training)")
     ap.add_argument("--rival", default=None, metavar="CHECKPOINT",
-                    help="lifelong presets: a policy checkpoint ('shipped': the packaged weights) whose shielded episode "
-                         "of each scenario competes with the teacher's; the one with the higher throughput gives the labels")
+                    help="a policy checkpoint ('shipped': the packaged weights) whose shielded episodes compete with the "
+                         "teacher's (expert iteration): lifelong presets, one episode per scenario, the higher throughput "
+                         "gives the labels; MAPF presets, --rival-rollouts per instance, the best gives the labels where "
+                         "its sum of costs is below the teacher's")
+    ap.add_argument("--rival-rollouts", type=int, default=1, metavar="K",
+                    help="MAPF presets with --rival: shielded rollouts per instance, batched (default 1)")
     ap.add_argument("--held-out-steps", type=int, default=256, help="episode length of the held-out instances (default 256)")
 
 
@@ -567,7 +596,7 @@ def main(args) -> int:
         else:
             preset = get_preset(args.preset, **overrides)
         manifest = generate_dataset(preset, args.out, seed=args.seed, workers=args.workers, ray_address=args.ray,
-                                    grids=grids, rival=args.rival)
+                                    grids=grids, rival=args.rival, rival_rollouts=args.rival_rollouts)
     except (DatasetError, ValueError) as exc:
         raise SystemExit(f"railgun data generate: {exc}") from exc
     t = manifest["totals"]
@@ -581,6 +610,12 @@ def main(args) -> int:
     else:
         print(f"{args.out}: {t['solved']}/{t['instances']} solved, {t['samples']} samples, "
               f"SoC/LB {manifest['soc_over_lower_bound']:.3f}, {manifest['bytes_per_sample']:.1f} bytes/sample")
+    if "rival_labels" in manifest:
+        rows = manifest["rival_labels"].values()
+        share = sum(r["rival_share"] * r["instances"] for r in rows) / max(sum(r["instances"] for r in rows), 1)
+        teacher, labels = sum(r["teacher_soc"] for r in rows), sum(r["labels_soc"] for r in rows)
+        print(f"{args.out}: rival labels on {share:.1%} of the instances; SoC of the labels / the teacher's "
+              f"{labels / max(teacher, 1):.4f} (instances the teacher solved)")
     if t["solved"] == 0:
         print(f"railgun data generate: {args.out}: the expert solved no instance, so the dataset holds no sample; "
               "raise --node-limit / --time-limit", file=sys.stderr)

@@ -1,0 +1,126 @@
+"""Expert iteration for MAPF labels: the policy's own rollouts compete with the teacher's solution.
+
+``railgun data generate --rival CKPT --rival-rollouts K`` on a MAPF preset: after the teacher (LaCAM*) solves an
+instance, the shielded rival policy runs it ``K`` times (default shield and sampling, rollout ``k`` seeded from the
+instance seed and ``k``), the ``K`` episodes in lock-step through one batched U-Net pass per step. The labels are
+those of the rollout with the lowest sum of costs when it is strictly below the teacher's (or the teacher failed
+and a rollout reached every goal); otherwise the teacher's. A rollout is stopped as soon as it cannot win: its
+cost so far (`cost_lower_bound`) already reaches the teacher's sum of costs.
+
+Every kept rollout is a collision-free plan that ends on the goals (checked by the independent validator), so the
+shard format and the training loader are unchanged. Each map's per-instance statistics (teacher and best rollout
+SoC, the label source) go to ``map-NNNNN.json`` beside its shard (`railgun_policy.data.generate.episodes_file`)
+and the manifest sums them per agent count (`rival_summary`).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from railgun_env import Instance, Simulator
+
+from .shards import Trajectory
+
+
+def cost_lower_bound(t: int, on_goal: np.ndarray, last_off: np.ndarray, to_go: np.ndarray) -> int:
+    """A lower bound on the final POGEMA sum of costs of an episode after ``t`` steps: an agent off its goal
+    costs at least ``t + to_go`` (its distance still to go), one on its goal at least ``last_off + 1`` (the
+    position index at which it was last off the goal, -1 if never; `pogema_costs`' rule)."""
+    on = np.asarray(on_goal, dtype=bool)
+    return int(np.where(on, np.maximum(np.asarray(last_off) + 1, 1), t + np.asarray(to_go)).sum())
+
+
+def policy_rollouts(policy, instance: Instance, rollouts: int, seed: int, max_steps: int,
+                    stop_at: int | None = None) -> list[np.ndarray | None]:
+    """``rollouts`` shielded episodes of ``policy`` on ``instance`` (seeds from ``(seed, k)``), in lock-step with
+    one batched U-Net pass per step, at most ``max_steps`` steps each. Returns each episode's positions
+    ``(T+1, N, 2)`` if every agent ended on its goal, else None; an episode is dropped (None) once
+    `cost_lower_bound` reaches ``stop_at``."""
+    goals = instance.goals
+    n = instance.num_agents
+    out: list[np.ndarray | None] = [None] * rollouts
+    live = []
+    for k in range(rollouts):
+        ep_seed = int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, k]).generate_state(1)[0])
+        sim = Simulator(instance, collision_system="soft", on_target="nothing", max_episode_steps=max_steps)
+        live.append({"k": k, "sim": sim, "episode": policy.episode(True, seed=ep_seed),
+                     "hist": [sim.positions.copy()], "last_off": np.full(n, -1, dtype=np.int64)})
+    for ep in live:
+        ep["last_off"][~(ep["hist"][0] == goals).all(axis=1)] = 0
+    while live:
+        logits = policy.logits([ep["sim"] for ep in live])
+        still = []
+        for ep, lg in zip(live, logits):
+            sim = ep["sim"]
+            sim.step(ep["episode"].act(sim, logits=lg))
+            pos = sim.positions.copy()
+            ep["hist"].append(pos)
+            on = (pos == goals).all(axis=1)
+            t = len(ep["hist"]) - 1
+            ep["last_off"][~on] = t
+            if on.all():
+                out[ep["k"]] = np.stack(ep["hist"]).astype(np.int64)
+                continue
+            if sim.done:
+                continue
+            if stop_at is not None:
+                to_go = instance.distances.distances(goals, pos)
+                if cost_lower_bound(t, on, ep["last_off"], to_go) >= stop_at:
+                    continue
+            still.append(ep)
+        live = still
+    return out
+
+
+def compete(instance: Instance, teacher: Trajectory, policy, rollouts: int, max_steps: int) -> tuple[Trajectory, dict]:
+    """The labels of one instance under expert iteration's rule: the teacher's trajectory, or the best of
+    ``rollouts`` policy rollouts where its sum of costs is strictly lower (or the teacher failed); and the
+    instance's statistics (``teacher_soc``, ``rival_soc`` of the best solved rollout or None, ``rival_solved``,
+    ``labels``, ``rival_seconds``)."""
+    from railgun_policy.planners import actions_from_moves, pogema_costs, validate_solution
+
+    t0 = time.perf_counter()
+    stop_at = teacher.soc if teacher.solved else None
+    best, best_soc, solved = None, None, 0
+    for paths in policy_rollouts(policy, instance, rollouts, teacher.seed, max_steps, stop_at):
+        if paths is None:
+            continue
+        solved += 1
+        soc = int(pogema_costs(paths, instance.goals).sum())
+        if best_soc is None or soc < best_soc:
+            best, best_soc = paths, soc
+    stats = {"num_agents": instance.num_agents, "seed": int(teacher.seed),
+             "teacher_soc": int(teacher.soc) if teacher.solved else None, "rival_soc": best_soc,
+             "rival_solved": solved, "labels": "teacher"}
+    if best is not None and (not teacher.solved or best_soc < teacher.soc):
+        validate_solution(instance, best)
+        actions = actions_from_moves(best[:-1], best[1:]).astype(np.uint8)
+        teacher = Trajectory(instance.starts.copy(), instance.goals.copy(), actions, True, best_soc,
+                             teacher.lower_bound, teacher.solve_time, teacher.seed)
+        stats["labels"] = "rival"
+    stats["rival_seconds"] = time.perf_counter() - t0
+    return teacher, stats
+
+
+def rival_summary(stats_files: list[Path]) -> dict:
+    """Per agent count over the maps' statistics files (those that exist): instances, the share labelled by the
+    rival, and the sums of costs of the teacher and of the labels on the instances the teacher solved."""
+    per: dict[int, list[dict]] = {}
+    for path in stats_files:
+        if path.exists():
+            for row in json.loads(path.read_text())["episodes"]:
+                per.setdefault(int(row["num_agents"]), []).append(row)
+    out = {}
+    for n, rows in sorted(per.items()):
+        both = [r for r in rows if r["teacher_soc"] is not None]
+        out[str(n)] = {
+            "instances": len(rows),
+            "rival_share": float(np.mean([r["labels"] == "rival" for r in rows])),
+            "teacher_soc": int(sum(r["teacher_soc"] for r in both)),
+            "labels_soc": int(sum(r["rival_soc"] if r["labels"] == "rival" else r["teacher_soc"] for r in both)),
+        }
+    return out
