@@ -47,8 +47,9 @@ from .settings import SamplingConfig, ShieldConfig
 from .unet import UNet, UNetConfig, tiled_forward
 
 CHECKPOINT_FORMAT = "railgun-checkpoint-v1"
-PRECISIONS = ("bf16", "fp32")
-"""U-Net arithmetic: bfloat16 autocast with channels-last tensors, or float32."""
+PRECISIONS = ("auto", "bf16", "fp32")
+"""U-Net arithmetic: bfloat16 autocast with channels-last tensors, float32, or ``"auto"``: bf16 where the device
+computes it natively (`native_bf16`), else fp32."""
 SYMMETRY_ENSEMBLES = (1, 4, 8)
 """Test-time ensembles `RailgunPolicy` offers: 1 (off), 4 (the rotations), 8 (rotations and reflections)."""
 SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "default"
@@ -64,6 +65,29 @@ def shipped_checkpoint(mode: str = "mapf") -> str:
     when this installation has it, else ``"shipped"``."""
     lifelong = mode == "lmapf" and (SHIPPED_LIFELONG_WEIGHTS / "model.safetensors").exists()
     return "shipped-lifelong" if lifelong else "shipped"
+
+
+def native_bf16(device: str | torch.device) -> bool:
+    """Whether ``device`` computes bfloat16 natively: a CUDA GPU that supports it, or a CPU with AVX-512 BF16 or
+    AMX. Elsewhere bf16 autocast is emulated: on an AVX2-only CPU a training step of the ``small`` U-Net took about
+    14x longer than in float32 (docs/training.md)."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    if device.type == "cpu":
+        checks = (getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported"))
+        return any(bool(check()) for check in checks if check is not None)
+    return False
+
+
+def resolve_precision(precision: str, device: str | torch.device | None = None) -> str:
+    """``"bf16"`` or ``"fp32"``: ``precision`` itself, or for ``"auto"`` bf16 where ``device`` (None: CUDA if
+    available, else the CPU) computes it natively. Raises ValueError for another name."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    if precision != "auto":
+        return precision
+    return "bf16" if native_bf16(device or ("cuda" if torch.cuda.is_available() else "cpu")) else "fp32"
 
 
 def checkpoint_label(path: str | Path | None) -> str:
@@ -132,9 +156,8 @@ class RailgunPolicy:
                 f"has {self.feature_set.num_channels}"
             )
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-        if precision not in PRECISIONS:
-            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-        self.precision = precision
+        self.precision = resolve_precision(precision, self.device)
+        """``"bf16"`` or ``"fp32"`` (``"auto"`` resolved for this device)."""
         if symmetries not in SYMMETRY_ENSEMBLES:
             raise ValueError(f"symmetries must be one of {SYMMETRY_ENSEMBLES}, got {symmetries!r}")
         self.symmetries = int(symmetries)
@@ -142,7 +165,7 @@ class RailgunPolicy:
             raise ValueError(f"band_rows must be >= 1 (or None: automatic), got {band_rows}")
         self.band_rows = band_rows
         self.model = model.to(self.device).eval()
-        if precision == "bf16":
+        if self.precision == "bf16":
             self.model = self.model.to(memory_format=torch.channels_last)
         self.meta = dict(meta or {})
         self._nbr: np.ndarray | None = None
@@ -164,7 +187,8 @@ class RailgunPolicy:
                         symmetries: int = 1, band_rows: int | None = None) -> "RailgunPolicy":
         """Load a checkpoint folder (``None`` or ``"shipped"``: the weights shipped with the package,
         ``"shipped-lifelong"``: the shipped lifelong model, `SHIPPED_NAMES`). ``precision="bf16"``
-        runs the U-Net under bfloat16 autocast (faster on CPUs with AMX / AVX-512 BF16; logits differ slightly);
+        runs the U-Net under bfloat16 autocast (faster on CPUs with AMX / AVX-512 BF16, far slower on others;
+        logits differ slightly), ``"auto"`` where the device computes bf16 natively (`resolve_precision`);
         ``symmetries``: the test-time symmetry ensemble (1: off, 4 or 8; see the module docstring);
         ``band_rows``: run the U-Net in row bands of this many rows (bounded memory on large maps; None: only
         maps beyond `MAX_PASS_CELLS`, see `railgun_policy.unet.tiled_forward`)."""

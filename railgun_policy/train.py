@@ -34,7 +34,7 @@ from railgun_env.files import atomic_write
 from .data.dataset import ExpertDataset, SizeBatchSampler
 from .data.generate import DatasetError
 from .data.presets import LIFELONG_TEACHERS
-from .policy import CheckpointError, RailgunPolicy
+from .policy import CheckpointError, RailgunPolicy, native_bf16
 from .settings import add_arguments as add_settings_arguments
 from .settings import from_arguments, setting
 from .unet import UNet, UNetConfig
@@ -55,7 +55,8 @@ class TrainConfig:
     weight_decay: float = setting(1e-3, "AdamW weight decay")
     warmup_steps: int = setting(200, "optimizer steps of linear learning-rate warm-up")
     grad_clip: float = setting(1.0, "gradient norm clipping")
-    bf16: bool = setting(True, "bfloat16 autocast, CPU and CUDA; off: fp32")
+    bf16: bool = setting(True, "bfloat16 autocast where the device computes it natively (CUDA GPUs with bf16, CPUs "
+                               "with AVX-512 BF16 or AMX; elsewhere fp32, as with it off); off: fp32")
     channels_last: bool = setting(True, "channels-last memory format")
     augment: bool = setting(True, "a random symmetry of the square per training sample")
     size_batches: bool = setting(True, "batches of samples of similar map size (less padding on data of mixed "
@@ -266,7 +267,11 @@ def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
     val_loader = DataLoader(val_ds, batch_size=cfg.batch_size, shuffle=False, num_workers=0)
     steps_per_epoch = len(loader) if cfg.max_steps_per_epoch is None else min(len(loader), cfg.max_steps_per_epoch)
     total_steps = steps_per_epoch * cfg.epochs
-    autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
+    use_bf16 = cfg.bf16 and native_bf16(device)
+    if cfg.bf16 and not use_bf16 and rank == 0:
+        print(f"railgun train: {device.type} has no native bfloat16 (emulated it was about 14x slower than fp32 on "
+              "an AVX2-only CPU): training in fp32", file=sys.stderr)
+    autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16)
     row: dict = {}
     for epoch in range(start_epoch, cfg.epochs):
         if isinstance(sampler, (SizeBatchSampler, DistributedSampler)):

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from railgun_env import iter_pogema_instances
+from railgun_policy.policy import resolve_precision
 from railgun_policy.evaluation import report, results, runner, suite as suites
 from railgun_policy.evaluation.algorithms import (
     AlgoConfig,
@@ -125,7 +126,8 @@ def test_mapf_suite_end_to_end(suite, checkpoint, tmp_path):
             shielded = r["algorithm"] == "railgun-shield"
             sampling = SamplingConfig().resolved(shielded)
             act = ShieldConfig() if shielded else ShieldConfig(patience=0, distance_weight=0.0, swap_pause=0, step_aside=False)
-            assert (r["action_mode"], r["temperature"], r["precision"]) == (sampling.action_mode, sampling.temperature, "bf16")
+            assert (r["action_mode"], r["temperature"], r["precision"]) == (sampling.action_mode, sampling.temperature,
+                                                                        resolve_precision("auto"))
             assert r.get("patience", 0) == act.patience and r.get("swap_pause", 0) == act.swap_pause
             assert r.get("distance_weight", 0.0) == act.distance_weight
             assert r.get("step_aside", False) == act.step_aside

@@ -11,6 +11,7 @@ import pytest
 
 from railgun_env import Instance, Simulator, parse_pogema_map
 from railgun_env.distance import DistanceStore
+from railgun_policy.policy import resolve_precision
 from railgun_policy.evaluation import results, runner
 from railgun_policy.evaluation.algorithms import AlgoConfig
 from railgun_policy.planners.lifelong import LifelongLaCAM, distinct_goals
@@ -194,7 +195,7 @@ def test_window_lns_eval_throughput_as_worked_by_hand(tmp_path, algo):
     assert r["algorithm"] == algo and r["avg_throughput"] == 2 / 8 and r["a_collisions"] == 0
     assert r["lns_window"] == 4 and r["lns_rounds"] == 2 and r["lns_replan_every"] == 1
     if algo == "railgun-lns":  # the guide's model and counters
-        assert r["checkpoint"] == "shipped-lifelong" and r["precision"] == "bf16" and r["guide_calls"] > 0
+        assert r["checkpoint"] == "shipped-lifelong" and r["precision"] == resolve_precision("auto") and r["guide_calls"] > 0
 
 
 def test_eval_lines_resumable_and_settings_stored(tmp_path):

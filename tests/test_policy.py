@@ -537,3 +537,21 @@ def test_shipped_policy_in_lifelong_mode():
     while not pibt.done:
         pibt.step(baseline.act(pibt))
     assert reached >= 0.5 * pibt.arrivals > 0
+
+
+def test_auto_precision_is_bf16_only_where_the_cpu_computes_it_natively():
+    """On Linux the CPU's flags (/proc/cpuinfo) say whether bf16 is native (AVX-512 BF16 or AMX tiles); "auto"
+    follows them, explicit precisions pass through, other names are refused."""
+    from pathlib import Path
+
+    from railgun_policy.policy import native_bf16, resolve_precision
+
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        flags = set(cpuinfo.read_text().split())
+        assert native_bf16("cpu") == bool({"avx512_bf16", "amx_tile"} & flags)
+    assert resolve_precision("auto", "cpu") == ("bf16" if native_bf16("cpu") else "fp32")
+    assert (resolve_precision("bf16", "cpu"), resolve_precision("fp32", "cpu")) == ("bf16", "fp32")
+    with pytest.raises(ValueError, match="precision"):
+        resolve_precision("fp8")
+    assert RailgunPolicy.from_pretrained(precision="auto", device="cpu").precision == resolve_precision("auto", "cpu")

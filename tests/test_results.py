@@ -10,6 +10,7 @@ import json
 import pytest
 
 from railgun_env import Instance, parse_pogema_map, write_pogema_instances
+from railgun_policy.policy import resolve_precision
 from railgun_policy.cli import main
 from railgun_policy.evaluation.algorithms import AlgoConfig
 from railgun_policy.evaluation.results import ResultsWriter, instance_key, normalize_record, read_results, run_key
@@ -93,12 +94,12 @@ def test_flags_generated_from_the_settings_fields():
 def test_stored_settings_are_the_configs_fields():
     config = AlgoConfig(seed=3, shield=ShieldConfig(patience=5))
     shielded = config.run_settings("railgun-shield")
-    assert shielded == {"algo_seed": 3, "checkpoint": "shipped", "precision": "bf16", "action_mode": "sample",
-                        "temperature": 0.3, "patience": 5, "distance_weight": 2.0, "swap": True, "swap_pause": 2,
+    assert shielded == {"algo_seed": 3, "checkpoint": "shipped", "precision": resolve_precision("auto"),
+                        "action_mode": "sample", "temperature": 0.3, "patience": 5, "distance_weight": 2.0, "swap": True, "swap_pause": 2,
                         "step_aside": True, "rule_switch": 16, "fallback_hold": 16, "switch_fallback": True}
     # unshielded: the paper's sampling and no shield settings
-    assert config.run_settings("railgun") == {"algo_seed": 3, "checkpoint": "shipped", "precision": "bf16",
-                                              "action_mode": "sample", "temperature": 1.0}
+    assert config.run_settings("railgun") == {"algo_seed": 3, "checkpoint": "shipped",
+                                              "precision": resolve_precision("auto"), "action_mode": "sample", "temperature": 1.0}
     assert config.run_settings("lacam") == {"algo_seed": 3, "lacam_time": 0.5}
     with pytest.raises(SettingsError, match="patience must be a whole number"):
         ShieldConfig(patience=1.5)

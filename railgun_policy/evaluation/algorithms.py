@@ -51,7 +51,7 @@ import numpy as np
 
 from railgun_env import Instance, Simulator
 
-from ..policy import PRECISIONS, SYMMETRY_ENSEMBLES
+from ..policy import PRECISIONS, SYMMETRY_ENSEMBLES, resolve_precision
 from ..settings import LifelongLaCAMConfig, SamplingConfig, ShieldConfig, WindowLNSConfig, check_choices, setting
 
 ALGORITHMS = ("railgun-shield", "railgun", "pibt", "pibt-aside", "lacam", "railgun-lacam", "lacam-lifelong", "pibt-lns",
@@ -96,9 +96,10 @@ class AlgoConfig:
         "algorithm seed, mixed with the instance's identity so every episode has its own reproducible stream "
         "(`episode_seed`)")
     batch_size: int = setting(16, "episodes per U-Net forward pass")
-    precision: str = setting("bf16",
-        "U-Net arithmetic: bf16 (bfloat16 autocast, channels-last; faster on CPUs with AMX / AVX-512 BF16, "
-        "logits rounded to bfloat16) or fp32", choices=PRECISIONS)
+    precision: str = setting("auto",
+        "U-Net arithmetic: bf16 (bfloat16 autocast, channels-last; faster on CPUs with AMX / AVX-512 BF16 and "
+        "on GPUs, far slower on other CPUs; logits rounded to bfloat16), fp32, or auto: bf16 where the device "
+        "computes it natively, else fp32 (result lines store the resolved one)", choices=PRECISIONS)
     device: str | None = setting(None, "torch device of the policy in the workers (default: cuda if available, "
                                  "else cpu)")
     symmetries: int = setting(1,
@@ -122,6 +123,10 @@ class AlgoConfig:
         if not isinstance(self.window_lns, WindowLNSConfig):
             raise AlgorithmError("window_lns must be a WindowLNSConfig")
 
+    def resolved_precision(self) -> str:
+        """``precision`` with ``"auto"`` resolved for ``device`` on this machine (`resolve_precision`)."""
+        return resolve_precision(self.precision, self.device)
+
     def shield_of(self, algorithm: str) -> ShieldConfig | None:
         """The shield ``algorithm`` runs with (None: unshielded)."""
         return self.shield if algorithm == "railgun-shield" else None
@@ -142,13 +147,13 @@ class AlgoConfig:
         out: dict = {"algo_seed": self.seed}
         if algorithm in GUIDED:
             out["checkpoint"] = _checkpoint_label(self.checkpoint)
-            out["precision"] = self.precision
+            out["precision"] = self.resolved_precision()
             if self.symmetries != 1:
                 out["symmetries"] = self.symmetries
         if algorithm in LEARNED:
             shield = self.shield_of(algorithm)
             out["checkpoint"] = _checkpoint_label(self.checkpoint)
-            out["precision"] = self.precision
+            out["precision"] = self.resolved_precision()
             out.update(dataclasses.asdict(self.sampling_of(algorithm, mode)))
             if self.symmetries != 1:  # (not stored when off, so folders from before the option stay comparable)
                 out["symmetries"] = self.symmetries
