@@ -254,15 +254,14 @@ def generate_shard(preset: DatasetPreset, map_index: int, seed: int, out_dir: st
 
         trajs, episodes = lifelong_episodes(preset, grid, map_kind_of(preset, map_index, seed), scenarios,
                                             None if rival is None else load_rival(rival))
-        atomic_write_text(episodes_file(out_dir, map_index), json.dumps({"map_index": map_index, "episodes": episodes}) + "\n")
     else:
-        trajs, episodes = [], []
+        trajs, episodes = [], None
         policy = None
         if rival is not None:
             from .expert_iteration import compete
             from .lifelong import load_rival
 
-            policy = load_rival(rival)
+            policy, episodes = load_rival(rival), []
         for agents, inst_seed in scenarios:
             starts, goals = sample_starts_goals(grid, agents, np.random.default_rng(inst_seed))
             inst = Instance(grid, starts, goals, name=grid.name, seed=inst_seed)
@@ -271,8 +270,8 @@ def generate_shard(preset: DatasetPreset, map_index: int, seed: int, out_dir: st
                 traj, stats = compete(inst, traj, policy, rival_rollouts, preset.max_horizon)
                 episodes.append(stats)
             trajs.append(traj)
-        if policy is not None:
-            atomic_write_text(episodes_file(out_dir, map_index), json.dumps({"map_index": map_index, "episodes": episodes}) + "\n")
+    if episodes is not None:  # (written before the shard: a finished shard always has its statistics)
+        atomic_write_text(episodes_file(out_dir, map_index), json.dumps({"map_index": map_index, "episodes": episodes}) + "\n")
     size = Shard(grid, trajs).save(Path(out_dir) / shard_name(map_index))
     return shard_stats(trajs, size)
 
