@@ -517,6 +517,8 @@ def test_size_batches_cover_every_sample_once_and_group_similar_sizes():
     assert len(list(dropped)) == len(dropped) == 25 and all(len(b) == 8 for b in dropped)
     ranks = [list(SizeBatchSampler(extents, 8, seed=1, pool=4, rank=r, world=2)) for r in (0, 1)]
     assert [len(r) for r in ranks] == [13, 13] and sorted(i for r in ranks for b in r for i in b) == list(range(203))
+    uneven = [SizeBatchSampler(extents, 8, seed=1, pool=4, drop_last=True, rank=r, world=2) for r in (0, 1)]
+    assert [len(list(u)) for u in uneven] == [len(u) for u in uneven] == [12, 12]  # 25 batches: one left out
 
 
 def test_sample_extents_follow_the_maps(tmp_path):

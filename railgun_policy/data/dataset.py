@@ -279,7 +279,9 @@ class SizeBatchSampler(torch.utils.data.Sampler):
     Each epoch (`set_epoch`) the sample indices are shuffled, cut into pools of ``pool`` batches, each pool sorted
     by map extent (`ExpertDataset.sample_extents`) and cut into batches, and the batches shuffled. Every sample
     appears once per epoch (``drop_last``: the pools' incomplete last batches are left out); with ``world`` > 1
-    processes rank ``rank`` takes every ``world``-th batch. Reproducible for ``(seed, epoch)``."""
+    processes rank ``rank`` takes every ``world``-th batch, and the epoch's last batches beyond a multiple of
+    ``world`` are left out so that every rank takes as many steps (DDP waits for all). Reproducible for
+    ``(seed, epoch)``."""
 
     def __init__(self, extents: np.ndarray, batch_size: int, seed: int = 0, drop_last: bool = False, pool: int = 32,
                  rank: int = 0, world: int = 1) -> None:
@@ -309,12 +311,11 @@ class SizeBatchSampler(torch.utils.data.Sampler):
         return [out[i] for i in rng.permutation(len(out))]
 
     def __iter__(self):
-        for batch in self.batches()[self.rank::self.world]:
+        batches = self.batches()
+        for batch in batches[self.rank:len(batches) - len(batches) % self.world:self.world]:
             yield batch.tolist()
 
     def __len__(self) -> int:
-        n, span = len(self.extents), self.batch_size * self.pool
-        full, rest = divmod(n, span)
-        per_pool = span // self.batch_size
-        total = full * per_pool + (rest // self.batch_size + (0 if self.drop_last or rest % self.batch_size == 0 else 1))
-        return len(range(self.rank, total, self.world))
+        full, rest = divmod(len(self.extents), self.batch_size * self.pool)
+        last = rest // self.batch_size + (0 if self.drop_last or rest % self.batch_size == 0 else 1)
+        return (full * self.pool + last) // self.world

@@ -41,16 +41,14 @@ def policy_rollouts(policy, instance: Instance, rollouts: int, seed: int, max_st
     ``(T+1, N, 2)`` if every agent ended on its goal, else None; an episode is dropped (None) once
     `cost_lower_bound` reaches ``stop_at``."""
     goals = instance.goals
-    n = instance.num_agents
     out: list[np.ndarray | None] = [None] * rollouts
+    start_off = np.where((instance.starts == goals).all(axis=1), -1, 0).astype(np.int64)
     live = []
     for k in range(rollouts):
         ep_seed = int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, k]).generate_state(1)[0])
         sim = Simulator(instance, collision_system="soft", on_target="nothing", max_episode_steps=max_steps)
         live.append({"k": k, "sim": sim, "episode": policy.episode(True, seed=ep_seed),
-                     "hist": [sim.positions.copy()], "last_off": np.full(n, -1, dtype=np.int64)})
-    for ep in live:
-        ep["last_off"][~(ep["hist"][0] == goals).all(axis=1)] = 0
+                     "hist": [sim.positions.copy()], "last_off": start_off.copy()})
     while live:
         logits = policy.logits([ep["sim"] for ep in live])
         still = []

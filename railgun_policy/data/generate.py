@@ -277,7 +277,8 @@ def generate_shard(preset: DatasetPreset, map_index: int, seed: int, out_dir: st
 
 
 def episodes_file(out_dir: str | Path, map_index: int) -> Path:
-    """The statistics of the episodes of one map (a lifelong dataset's, a DAgger round's), written before its shard."""
+    """The statistics of the episodes of one map (a lifelong dataset's, a DAgger round's, a MAPF dataset's with a
+    rival policy), written before its shard."""
     return Path(out_dir) / f"map-{map_index:05d}.json"
 
 
