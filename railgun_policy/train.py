@@ -74,6 +74,10 @@ class TrainConfig:
                                      "model); ignored on --resume", metavar="CKPT")
     extra_data: tuple[str, ...] = setting((), "on-policy rounds (`railgun data dagger` folders of --data) added to the "
                                               "training split", metavar="DIR")
+    anchor: str | None = setting(None, "keep the model's action distributions near this checkpoint's (same feature "
+                                       "set; 'shipped': the packaged model): the loss adds --anchor-weight x "
+                                       "KL(anchor || model) over agent cells", metavar="CKPT")
+    anchor_weight: float = setting(1.0, "weight of the KL term to --anchor")
 
 
 def _rank() -> tuple[int, int]:
@@ -108,6 +112,25 @@ def masked_cross_entropy(logits: torch.Tensor, target: torch.Tensor, mask: torch
     loss = (ce * m).sum() / m.sum().clamp_min(1.0)
     correct = ((logits.argmax(1) == target) & mask).sum()
     return loss, correct
+
+
+def masked_kl(anchor_logits: torch.Tensor, logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean KL(anchor || model) over agent cells: sum over actions of p_anchor * (log p_anchor - log p_model)."""
+    anchor_log_p = F.log_softmax(anchor_logits.float(), dim=1)
+    kl = (anchor_log_p.exp() * (anchor_log_p - F.log_softmax(logits.float(), dim=1))).sum(1)
+    m = mask.float()
+    return (kl * m).sum() / m.sum().clamp_min(1.0)
+
+
+def load_anchor(checkpoint: str | Path, feature_set: str, device, channels_last: bool) -> UNet:
+    """The frozen U-Net of ``--anchor`` (evaluation mode, no gradients); `CheckpointError` if its feature set is
+    not the run's (the two networks read the same input tensor)."""
+    policy = RailgunPolicy.from_pretrained(checkpoint, device="cpu")
+    if policy.feature_set.name != feature_set:
+        raise CheckpointError(f"--anchor {checkpoint} uses feature set {policy.feature_set.name!r}, this run "
+                              f"{feature_set!r}")
+    model = policy.model.to(device).eval().requires_grad_(False)
+    return model.to(memory_format=torch.channels_last) if channels_last else model
 
 
 def load_trainer_state(path: Path) -> dict:
@@ -253,6 +276,7 @@ def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
         opt.load_state_dict(state["optimizer"])
         start_epoch, step, best = state["epoch"] + 1, state["step"], state["best"]
     ddp_model = torch.nn.parallel.DistributedDataParallel(model) if distributed else model
+    anchor = None if cfg.anchor is None else load_anchor(cfg.anchor, fs.name, device, cfg.channels_last)
 
     drop_last = len(train_ds) >= cfg.batch_size * world
     extents = train_ds.sample_extents()
@@ -280,7 +304,7 @@ def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
             sampler.generator.manual_seed(cfg.seed + epoch)
         train_ds.set_epoch(epoch)
         ddp_model.train()
-        t0, seen, loss_sum, correct_sum, cells_sum = time.perf_counter(), 0, 0.0, 0, 0
+        t0, seen, loss_sum, kl_sum, correct_sum, cells_sum = time.perf_counter(), 0, 0.0, 0.0, 0, 0
         bar = tqdm(total=steps_per_epoch, desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress or rank != 0)
         for i, (x, y, m) in enumerate(loader):
             if i >= steps_per_epoch:
@@ -293,8 +317,15 @@ def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
             with autocast:
                 logits = ddp_model(x)
             loss, correct = masked_cross_entropy(logits, y, m)
+            objective = loss
+            if anchor is not None:
+                with torch.no_grad(), autocast:
+                    anchor_logits = anchor(x)
+                kl = masked_kl(anchor_logits, logits, m)
+                objective = loss + cfg.anchor_weight * kl
+                kl_sum += kl.item() * x.shape[0]
             opt.zero_grad(set_to_none=True)
-            loss.backward()
+            objective.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
             opt.step()
             step += 1
@@ -307,7 +338,7 @@ def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
         bar.close()
         train_time = time.perf_counter() - t0
         if rank == 0:
-            val = evaluate(model, val_loader, device, cfg.val_batches, autocast, progress=progress)
+            val = evaluate(model, val_loader, device, cfg.val_batches, autocast, progress=progress, anchor=anchor)
             policy = RailgunPolicy(model, fs.name, device, meta={"preset": cfg.preset})
             roll = {}
             if cfg.rollout_instances:
@@ -320,7 +351,8 @@ def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
                     roll |= lifelong_rollout_check(policy, cfg.data, cfg.rollout_instances, cfg.rollout_agents, cfg.seed,
                                                    cfg.val_fraction, progress=progress)
             row = {"epoch": epoch + 1, "step": step, "train_loss": loss_sum / max(seen, 1),
-                   "train_acc": correct_sum / max(cells_sum, 1), **val, **roll,
+                   "train_acc": correct_sum / max(cells_sum, 1),
+                   **({} if anchor is None else {"train_anchor_kl": kl_sum / max(seen, 1)}), **val, **roll,
                    "samples_per_s": seen * world / max(train_time, 1e-9), "epoch_seconds": train_time}
             meta = {"preset": cfg.preset, "train": asdict(cfg), "metrics": row}
             policy.save(out / "last", extra=meta)
@@ -345,24 +377,30 @@ def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
 
 
 @torch.no_grad()
-def evaluate(model: UNet, loader: DataLoader, device, max_batches: int, autocast, progress: bool = False) -> dict:
-    """Validation loss and accuracy over agent cells (the first ``max_batches`` batches; ``progress``: a bar)."""
+def evaluate(model: UNet, loader: DataLoader, device, max_batches: int, autocast, progress: bool = False,
+             anchor: UNet | None = None) -> dict:
+    """Validation loss and accuracy over agent cells (the first ``max_batches`` batches; ``progress``: a bar); with
+    ``anchor`` also the mean KL(anchor || model) there (``val_anchor_kl``)."""
     from tqdm.auto import tqdm
 
     model.eval()
-    loss_sum, correct, cells, n = 0.0, 0, 0, 0
+    loss_sum, kl_sum, correct, cells, n = 0.0, 0.0, 0, 0, 0
     batches = itertools.islice(loader, max_batches)
     for x, y, m in tqdm(batches, total=min(len(loader), max_batches), desc="validation", unit="batch", leave=False,
                         disable=not progress):
         x, y, m = x.to(device), y.to(device), m.to(device)
         with autocast:
             logits = model(x)
+            anchor_logits = None if anchor is None else anchor(x)
         loss, c = masked_cross_entropy(logits, y, m)
+        if anchor is not None:
+            kl_sum += float(masked_kl(anchor_logits, logits, m)) * x.shape[0]
         loss_sum += float(loss) * x.shape[0]
         n += x.shape[0]
         correct += int(c)
         cells += int(m.sum())
-    return {"val_loss": loss_sum / max(n, 1), "val_acc": correct / max(cells, 1)}
+    row = {"val_loss": loss_sum / max(n, 1), "val_acc": correct / max(cells, 1)}
+    return row if anchor is None else row | {"val_anchor_kl": kl_sum / max(n, 1)}
 
 
 def _append_csv(path: Path, row: dict) -> None:

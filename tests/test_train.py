@@ -257,3 +257,45 @@ def test_a_run_on_mixed_map_sizes_uses_size_batches(tmp_path):
     assert row["step"] == len(SizeBatchSampler(ds.sample_extents(), 8, drop_last=len(ds) >= 8))
     plain = train(replace(cfg, out=str(tmp_path / "plain"), size_batches=False), progress=False)
     assert plain["step"] == len(ds) // 8
+
+
+def test_masked_kl_by_hand():
+    """KL(anchor || model) on agent cells only: 0 for equal logits, the hand-worked value for two known ones."""
+    from railgun_policy.train import masked_kl
+
+    anchor = torch.zeros(1, 5, 1, 2)
+    anchor[0, 0, 0, 0] = float(torch.log(torch.tensor(4.0)))  # p = (1/2, 1/8, 1/8, 1/8, 1/8) at the agent cell
+    model = torch.zeros(1, 5, 1, 2)  # uniform: q = 1/5 everywhere
+    model[0, 2, 0, 1] = 50.0  # the non-agent cell disagrees wildly and must not count
+    mask = torch.tensor([[[True, False]]])
+    expected = 0.5 * torch.log(torch.tensor(0.5 / 0.2)) + 4 * 0.125 * torch.log(torch.tensor(0.125 / 0.2))
+    assert torch.isclose(masked_kl(anchor, model, mask), expected)
+    assert float(masked_kl(anchor, anchor, mask)) == pytest.approx(0.0, abs=1e-7)
+    assert float(masked_kl(anchor, model, torch.zeros_like(mask))) == 0.0  # no agent cells
+
+
+def test_anchor_keeps_the_model_near_its_checkpoint(data, tmp_path):
+    """A run anchored with a large weight ends nearer its anchor (validation KL) than the same run with weight 0,
+    whose weights equal those of a run without an anchor; an anchor of another feature set is refused."""
+    from railgun_policy.policy import CheckpointError
+
+    base = TrainConfig(data=str(data), out=str(tmp_path / "base"), preset="tiny", epochs=1, batch_size=16, workers=0,
+                       rollout_instances=0, lr=3e-3, warmup_steps=1, max_steps_per_epoch=3)
+    train(base, progress=False)
+    anchor = str(tmp_path / "base" / "last")
+    later = replace(base, init=anchor, lr=3e-2, max_steps_per_epoch=6)
+    free = train(replace(later, out=str(tmp_path / "free"), anchor=anchor, anchor_weight=0.0), progress=False)
+    held = train(replace(later, out=str(tmp_path / "held"), anchor=anchor, anchor_weight=50.0), progress=False)
+    plain = train(replace(later, out=str(tmp_path / "plain")), progress=False)
+    assert "val_anchor_kl" not in plain and "train_anchor_kl" not in plain
+    assert free["val_anchor_kl"] > 0.0 and held["val_anchor_kl"] < 0.5 * free["val_anchor_kl"]
+    _, w_free = load_checkpoint(tmp_path / "free" / "last")
+    _, w_plain = load_checkpoint(tmp_path / "plain" / "last")
+    assert all(torch.allclose(w_free[k], w_plain[k], atol=1e-6) for k in w_plain)
+
+    fs = get_feature_set("paper")
+    other = RailgunPolicy(UNet(UNetConfig.preset("tiny", in_channels=fs.num_channels,
+                                                 obstacle_channel=fs.obstacle_channel)), "paper", "cpu")
+    other.save(tmp_path / "paper-features")
+    with pytest.raises(CheckpointError, match="--anchor .*paper"):
+        train(replace(later, out=str(tmp_path / "refused"), anchor=str(tmp_path / "paper-features")), progress=False)

@@ -122,13 +122,12 @@ def _expert(instance: Instance, preset: DatasetPreset, seed: int):
 
 def rollout(policy, instance: Instance, shield: bool, seed: int, max_steps: int) -> np.ndarray:
     """Positions ``(T+1, N, 2)`` of one episode of ``policy`` (a `RailgunPolicy`) under POGEMA's soft collisions."""
+    from ..lockstep import RunningEpisode, run_lockstep
+
     episode = policy.episode(shield=True if shield else None, seed=seed)  # the default shield and sampling
     sim = Simulator(instance, collision_system="soft", max_episode_steps=max_steps)
-    hist = [sim.positions.copy()]
-    while not sim.done:
-        sim.step(episode.act(sim))
-        hist.append(sim.positions.copy())
-    return np.stack(hist).astype(np.int64)
+    (done,) = run_lockstep(policy, [RunningEpisode(0, sim, episode, record=True)])
+    return done.trajectory()
 
 
 def steps_since_goal(goals: np.ndarray) -> np.ndarray:

@@ -37,40 +37,35 @@ def cost_lower_bound(t: int, on_goal: np.ndarray, last_off: np.ndarray, to_go: n
 def policy_rollouts(policy, instance: Instance, rollouts: int, seed: int, max_steps: int,
                     stop_at: int | None = None) -> list[np.ndarray | None]:
     """``rollouts`` shielded episodes of ``policy`` on ``instance`` (seeds from ``(seed, k)``), in lock-step with
-    one batched U-Net pass per step, at most ``max_steps`` steps each. Returns each episode's positions
-    ``(T+1, N, 2)`` if every agent ended on its goal, else None; an episode is dropped (None) once
-    `cost_lower_bound` reaches ``stop_at``."""
+    one batched U-Net pass per step (`railgun_policy.lockstep.run_lockstep`), at most ``max_steps`` steps each.
+    Returns each episode's positions ``(T+1, N, 2)`` if every agent ended on its goal, else None; an episode is
+    dropped (None) once `cost_lower_bound` reaches ``stop_at``."""
+    from ..lockstep import RunningEpisode, run_lockstep
+
     goals = instance.goals
-    out: list[np.ndarray | None] = [None] * rollouts
     start_off = np.where((instance.starts == goals).all(axis=1), -1, 0).astype(np.int64)
-    live = []
-    for k in range(rollouts):
+    last_off = {k: start_off.copy() for k in range(rollouts)}
+
+    def on_goals(ep: RunningEpisode) -> np.ndarray:
+        return (ep.positions[-1] == goals).all(axis=1)
+
+    def hopeless(ep: RunningEpisode) -> bool:
+        """Updates the episode's last step off each goal; true once its cost bound reaches ``stop_at``."""
+        pos, on, t = ep.positions[-1], on_goals(ep), len(ep.positions) - 1
+        last_off[ep.key][~on] = t
+        if stop_at is None or on.all():
+            return False
+        return cost_lower_bound(t, on, last_off[ep.key], instance.distances.distances(goals, pos)) >= stop_at
+
+    def episode(k: int) -> RunningEpisode:
         ep_seed = int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, k]).generate_state(1)[0])
         sim = Simulator(instance, collision_system="soft", on_target="nothing", max_episode_steps=max_steps)
-        live.append({"k": k, "sim": sim, "episode": policy.episode(True, seed=ep_seed),
-                     "hist": [sim.positions.copy()], "last_off": start_off.copy()})
-    while live:
-        logits = policy.logits([ep["sim"] for ep in live])
-        still = []
-        for ep, lg in zip(live, logits):
-            sim = ep["sim"]
-            sim.step(ep["episode"].act(sim, logits=lg))
-            pos = sim.positions.copy()
-            ep["hist"].append(pos)
-            on = (pos == goals).all(axis=1)
-            t = len(ep["hist"]) - 1
-            ep["last_off"][~on] = t
-            if on.all():
-                out[ep["k"]] = np.stack(ep["hist"]).astype(np.int64)
-                continue
-            if sim.done:
-                continue
-            if stop_at is not None:
-                to_go = instance.distances.distances(goals, pos)
-                if cost_lower_bound(t, on, ep["last_off"], to_go) >= stop_at:
-                    continue
-            still.append(ep)
-        live = still
+        return RunningEpisode(k, sim, policy.episode(True, seed=ep_seed), record=True)
+
+    out: list[np.ndarray | None] = [None] * rollouts
+    for ep in run_lockstep(policy, (episode(k) for k in range(rollouts)), stop=hopeless):
+        if on_goals(ep).all():
+            out[ep.key] = ep.trajectory()
     return out
 
 

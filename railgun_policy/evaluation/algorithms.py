@@ -360,45 +360,22 @@ def load_policy(checkpoint: str | None, device: str | None = "cpu", precision: s
 def run_learned(instances: list[Instance], policy, algorithm: str, mode: str, config: AlgoConfig,
                 on_paths: PathsHook | None = None) -> list[dict]:
     """Episodes of ``railgun-shield`` / ``railgun`` for ``instances``, ``config.batch_size`` at a time in
-    lock-step (finished episodes are replaced by waiting ones). Returns one record per instance, in order."""
-    from ..policy import padded_shape
+    lock-step (`railgun_policy.lockstep.run_lockstep`; finished episodes are replaced by waiting ones). Returns one
+    record per instance, in order."""
+    from ..lockstep import RunningEpisode, run_lockstep
 
     if algorithm not in LEARNED:
         raise AlgorithmError(f"{algorithm!r} is not a learned algorithm")
     shield = config.shield_of(algorithm)
     sampling = config.sampling_of(algorithm, mode)
-    multiple = policy.model.config.multiple
-    pending = list(enumerate(instances))[::-1]
-    slots: list[dict] = []
+    waiting = (RunningEpisode(i, make_simulator(inst), policy.episode(shield=shield, sampling=sampling,
+                                                                      seed=episode_seed(inst, config.seed)),
+                              record=on_paths is not None)
+               for i, inst in enumerate(instances))
     out: list[dict | None] = [None] * len(instances)
-    batch = max(1, int(config.batch_size))
-    while pending or slots:
-        while pending and len(slots) < batch:
-            i, inst = pending.pop()
-            episode = policy.episode(shield=shield, sampling=sampling, seed=episode_seed(inst, config.seed))
-            sim = make_simulator(inst)
-            slots.append({"i": i, "inst": inst, "sim": sim, "episode": episode, "time": 0.0,
-                          "traj": [sim.positions] if on_paths is not None else None})
-        groups: dict[tuple[int, int], list[dict]] = {}
-        for ep in slots:
-            groups.setdefault(padded_shape(ep["inst"].grid.shape, multiple), []).append(ep)
-        for eps in groups.values():
-            t0 = time.perf_counter()
-            logits = policy.logits([ep["sim"] for ep in eps])
-            share = (time.perf_counter() - t0) / len(eps)
-            for ep, lg in zip(eps, logits):
-                t0 = time.perf_counter()
-                ep["sim"].step(ep["episode"].act(ep["sim"], logits=lg))
-                ep["time"] += time.perf_counter() - t0 + share
-                if ep["traj"] is not None:
-                    ep["traj"].append(ep["sim"].positions)
-        still = []
-        for ep in slots:
-            if ep["sim"].done:
-                out[ep["i"]] = rec = record(ep["inst"], algorithm, mode, ep["sim"], ep["time"])
-                if on_paths is not None:
-                    on_paths(ep["inst"], rec, np.stack(ep["traj"]))
-            else:
-                still.append(ep)
-        slots = still
+    for ep in run_lockstep(policy, waiting, config.batch_size):
+        inst = instances[ep.key]
+        out[ep.key] = rec = record(inst, algorithm, mode, ep.sim, ep.seconds)
+        if on_paths is not None:
+            on_paths(inst, rec, ep.trajectory())
     return out  # type: ignore[return-value]
