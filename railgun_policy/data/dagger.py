@@ -37,6 +37,8 @@ from railgun_env.instance import atomic_write_text
 
 from .generate import (DAGGER_FORMAT, MANIFEST_FILE, SETTINGS_FILE, DatasetError, _check_settings, episodes_file, map_for,
                        map_kind_of, scenario_seeds, shard_name)
+from ..settings import add_arguments as add_settings_arguments
+from ..settings import from_arguments, setting
 from ..workers import worker_pool
 from .presets import DatasetPreset
 from .shards import Shard, Trajectory
@@ -45,26 +47,21 @@ from .shards import Shard, Trajectory
 
 @dataclass(frozen=True)
 class DaggerConfig:
-    """One DAgger round.
+    """One DAgger round (the flags of ``railgun data dagger`` are generated from these fields). The source
+    dataset's preset and seed give the maps, its budget the expert; the round number is recorded and is part of
+    every seed."""
 
-    ``data``: the source expert dataset (its preset and seed give the maps, its budget the expert);
-    ``model``: the policy checkpoint folder (None: the shipped weights); ``out``: this round's folder;
-    ``round``: the round number (recorded, and part of every seed); ``max_maps``: only the first training maps
-    (None: all); ``episodes_per_map``: rollouts per map, shielded first then alternating;
-    ``states_per_episode``: states re-solved per rollout; ``max_steps``: rollout length cap; ``val_fraction``: the source's training split (as
-    `railgun train`'s); ``seed``: the stream of instances, rollouts and state draws.
-    """
-
-    data: str
-    out: str
-    model: str | None = None
-    round: int = 1
-    max_maps: int | None = None
-    episodes_per_map: int = 2
-    states_per_episode: int = 4
-    max_steps: int = 128
-    val_fraction: float = 0.1
-    seed: int = 0
+    data: str = setting(help="source expert dataset (made by `railgun data generate`)")
+    out: str = setting(help="this round's folder (created; an unfinished one is resumed)")
+    model: str | None = setting(None, "policy checkpoint folder (default: the shipped weights)")
+    round: int = setting(1, "round number (recorded, and part of every seed)")
+    max_maps: int | None = setting(None, "only the first maps of the training split")
+    episodes_per_map: int = setting(2, "rollouts per map, shielded first then alternating")
+    states_per_episode: int = setting(4, "states re-solved by the expert per rollout")
+    max_steps: int = setting(128, "rollout length cap")
+    val_fraction: float = setting(0.1, "the source's validation fraction (as `railgun train`'s): its training maps "
+                                       "are rolled out")
+    seed: int = setting(0, "the stream of instances, rollouts and state draws")
 
     def __post_init__(self) -> None:
         for name in ("round", "episodes_per_map", "states_per_episode", "max_steps"):
@@ -345,26 +342,15 @@ def write_dagger_manifest(out: Path, settings: dict, maps: list[int], elapsed: f
 
 
 def add_arguments(ap) -> None:
-    """Arguments of ``railgun data dagger`` (defaults from `DaggerConfig`)."""
-    d = DaggerConfig(data="", out="")
-    ap.add_argument("--data", required=True, help="source expert dataset (made by `railgun data generate`)")
-    ap.add_argument("--out", required=True, help="this round's folder (created; an unfinished one is resumed)")
-    ap.add_argument("--model", default=None, help="policy checkpoint folder (default: the shipped weights)")
-    ap.add_argument("--round", type=int, default=d.round)
-    ap.add_argument("--max-maps", type=int, default=None, help="only the first maps of the training split")
-    ap.add_argument("--episodes-per-map", type=int, default=d.episodes_per_map)
-    ap.add_argument("--states-per-episode", type=int, default=d.states_per_episode)
-    ap.add_argument("--max-steps", type=int, default=d.max_steps, help="rollout length cap")
-    ap.add_argument("--val-fraction", type=float, default=d.val_fraction, help="the training run's validation fraction")
-    ap.add_argument("--seed", type=int, default=d.seed)
-    ap.add_argument("--device", default="cpu")
+    """Arguments of ``railgun data dagger``: the `DaggerConfig` fields', ``--device`` and ``--workers``."""
+    add_settings_arguments(ap, DaggerConfig)
+    ap.add_argument("--device", default="cpu", help="device of the policy's U-Net")
     ap.add_argument("--workers", type=int, default=1, help="worker processes (maps in parallel; same round for any count)")
 
 
 def main(args) -> int:
     """``railgun data dagger``."""
-    fields = set(DaggerConfig.__dataclass_fields__)
-    cfg = DaggerConfig(**{k: v for k, v in vars(args).items() if k in fields})
+    cfg = from_arguments(DaggerConfig, args)
     manifest = run_dagger(cfg, device=args.device, workers=args.workers)
     t, r = manifest["totals"], manifest["rollouts"]
     what = "throughput" if "throughput" in r["shielded"] else "CSR"
