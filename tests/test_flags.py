@@ -1,6 +1,6 @@
-"""The command-line flags of ``railgun train``, ``railgun finetune`` and ``railgun train-decentralized`` are
-generated from their config dataclasses (`railgun_policy.settings.add_arguments`): every field has a flag with
-the field's default and help, a command line round-trips into the config, the flag names the docs use still
+"""The command-line flags of ``railgun train``, ``railgun finetune``, ``railgun train-decentralized`` and
+``railgun data dagger`` are generated from their config dataclasses (`railgun_policy.settings.add_arguments`):
+every field has a flag with the field's default and help, a command line round-trips into the config, the flag names the docs use still
 parse, bad values are refused naming the flag, and the two PPO configs share one declaration of their common
 fields while their stored settings keep the flat shape older runs stored."""
 
@@ -12,6 +12,7 @@ import json
 
 import pytest
 
+from railgun_policy.data import dagger
 from railgun_policy.rl import decentralized as dec
 from railgun_policy.rl import finetune as ft
 from railgun_policy.rl.common import PPOConfig
@@ -24,6 +25,7 @@ COMMANDS = {  # config class: (adds the command's flags, its required flags, the
     TrainConfig: (add_train_arguments, ["--data", "d", "--out", "o"], TrainConfig(data="d", out="o")),
     ft.FinetuneConfig: (ft.add_arguments, ["--out", "o"], ft.FinetuneConfig()),
     dec.DecentralizedConfig: (dec.add_arguments, ["--out", "o"], dec.DecentralizedConfig()),
+    dagger.DaggerConfig: (dagger.add_arguments, ["--data", "d", "--out", "o"], dagger.DaggerConfig(data="d", out="o")),
 }
 NOT_FLAGS = {"max_seconds"}  # given as --minutes
 
@@ -36,8 +38,8 @@ def _parser(cls) -> argparse.ArgumentParser:
 
 def _config(cls, argv: list[str]):
     args = _parser(cls).parse_args(COMMANDS[cls][1] + argv)
-    if cls is TrainConfig:
-        return from_arguments(TrainConfig, args)
+    if cls in (TrainConfig, dagger.DaggerConfig):
+        return from_arguments(cls, args)
     if cls is ft.FinetuneConfig:
         return ft.config_from_args(args)
     return dec.ppo_config_from_args(dec.DecentralizedConfig, args)
