@@ -88,10 +88,13 @@ def add_eval_parser(sub) -> None:
 
 
 def add_rl_parsers(sub) -> None:
-    """``railgun finetune`` (SB3 PPO on the U-Net) and ``railgun train-decentralized`` (see `railgun_policy.rl`)."""
-    from .rl import decentralized, finetune
+    """``railgun finetune`` (SB3 PPO on the U-Net), ``railgun finetune-group`` (group-relative policy gradient
+    through the shield) and ``railgun train-decentralized`` (see `railgun_policy.rl`)."""
+    from .rl import decentralized, finetune, group
 
     _module_command(sub, "finetune", "fine-tune a policy checkpoint with PPO (stable-baselines3)", finetune)
+    _module_command(sub, "finetune-group", "fine-tune a policy checkpoint by group-relative policy gradient "
+                    "through the shield", group)
     _module_command(sub, "train-decentralized", "train the parameter-shared decentralized PPO baseline", decentralized)
 
 

@@ -44,12 +44,14 @@ class RunningEpisode:
 
 
 def run_lockstep(policy, episodes: Iterable[RunningEpisode], batch_size: int | None = None,
-                 stop: Callable[[RunningEpisode], bool] | None = None) -> Iterator[RunningEpisode]:
+                 stop: Callable[[RunningEpisode], bool] | None = None,
+                 on_step: Callable[[RunningEpisode], None] | None = None) -> Iterator[RunningEpisode]:
     """Run ``episodes`` of ``policy`` (a `RailgunPolicy`) at most ``batch_size`` at a time (None: all at once), in
     lock-step: each step one batched U-Net pass per padded map shape, then each episode's action. An episode is
     yielded (and leaves the batch, its place taken by the next waiting one, drawn lazily from ``episodes``) once its
-    simulator is done or ``stop(episode)`` is true after a step. Episodes that finish in the same step are yielded
-    in batch order."""
+    simulator is done or ``stop(episode)`` is true after a step. ``on_step(episode)`` is called after each of an
+    episode's steps (before ``stop``), e.g. to read its `Episode.last_step`. Episodes that finish in the same step
+    are yielded in batch order."""
     waiting = iter(episodes)
     limit = None if batch_size is None else max(1, int(batch_size))
     running: list[RunningEpisode] = []
@@ -77,6 +79,8 @@ def run_lockstep(policy, episodes: Iterable[RunningEpisode], batch_size: int | N
                 ep.seconds += time.perf_counter() - t0 + share
                 if ep.record:
                     ep.positions.append(ep.sim.positions)
+                if on_step is not None:
+                    on_step(ep)
         still = []
         for ep in running:
             if ep.sim.done or (stop is not None and stop(ep)):

@@ -109,14 +109,20 @@ MAX_PASS_CELLS = 1 << 19
 `RailgunPolicy` is given ``band_rows``; the whole-map pass's activations grow with the map."""
 
 
+def distance_log_bias(move_dist: np.ndarray, distance_weight: float) -> np.ndarray:
+    """The log of the shield's distance bias, ``(N, 5)``: ``-w * delta``, delta in {-1, 0, +1} the change of each
+    agent's distance to its goal by the action, from ``move_dist`` ``(N, 5)`` (distance after each action, inf
+    where blocked; blocked actions get 0)."""
+    delta = np.where(np.isfinite(move_dist), np.clip(move_dist - move_dist[:, :1], -1.0, 1.0), 0.0)
+    return -distance_weight * delta
+
+
 def distance_biased(probs: np.ndarray, move_dist: np.ndarray, distance_weight: float) -> np.ndarray:
-    """The shield's distance bias: ``probs`` ``(N, 5)`` times ``exp(-w * delta)``, delta in {-1, 0, +1} the change
-    of each agent's distance to its goal by the action, from ``move_dist`` ``(N, 5)`` (distance after each action,
-    inf where blocked; blocked actions keep their probability). ``distance_weight`` w = 0 returns ``probs``."""
+    """The shield's distance bias: ``probs`` ``(N, 5)`` times ``exp(distance_log_bias(move_dist, w))`` (blocked
+    actions keep their probability). ``distance_weight`` w = 0 returns ``probs``."""
     if distance_weight <= 0:
         return probs
-    delta = np.where(np.isfinite(move_dist), np.clip(move_dist - move_dist[:, :1], -1.0, 1.0), 0.0)
-    return probs * np.exp(-distance_weight * delta)
+    return probs * np.exp(distance_log_bias(move_dist, distance_weight))
 
 
 def _log_softmax(logits: np.ndarray) -> np.ndarray:
@@ -249,16 +255,8 @@ class RailgunPolicy:
         for b, f in enumerate(feats):
             groups.setdefault(padded_shape(f.shape[1:], multiple), []).append(b)
         crops: list[np.ndarray | None] = [None] * len(feats)
-        k_obs = self.feature_set.obstacle_channel
         for (hp, wp), members in groups.items():
-            # pad exactly as the U-Net pads a single input: obstacle channel 1, other channels 0
-            x = np.zeros((len(members), feats[0].shape[0], hp, wp), dtype=np.float32)
-            for j, b in enumerate(members):
-                _, h, w = feats[b].shape
-                x[j, :, :h, :w] = feats[b]
-                x[j, k_obs, h:, :] = 1.0
-                x[j, k_obs, :, w:] = 1.0
-            xt = torch.from_numpy(x).to(self.device)
+            xt = torch.from_numpy(self.padded_batch([feats[b] for b in members])).to(self.device)
             band = self.band_rows or (hp if hp * wp <= MAX_PASS_CELLS else max(1, MAX_PASS_CELLS // wp))
             if self.precision == "bf16":
                 with torch.autocast(device_type=self.device.type, dtype=torch.bfloat16):
@@ -269,6 +267,19 @@ class RailgunPolicy:
             for j, b in enumerate(members):
                 crops[b] = out[j, :, : feats[b].shape[1], : feats[b].shape[2]]
         return crops
+
+    def padded_batch(self, feats: list[np.ndarray]) -> np.ndarray:
+        """``(B, C, hp, wp)`` float32 input of ``(C, h, w)`` feature arrays whose maps share one padded size
+        (`padded_shape`), padded as the U-Net pads a single input: obstacle channel 1, other channels 0."""
+        hp, wp = padded_shape(feats[0].shape[1:], self.model.config.multiple)
+        k_obs = self.feature_set.obstacle_channel
+        x = np.zeros((len(feats), feats[0].shape[0], hp, wp), dtype=np.float32)
+        for j, f in enumerate(feats):
+            _, h, w = f.shape
+            x[j, :, :h, :w] = f
+            x[j, k_obs, h:, :] = 1.0
+            x[j, k_obs, :, w:] = 1.0
+        return x
 
     def agent_probabilities(self, state, temperature: float = 1.0, logits: np.ndarray | None = None) -> np.ndarray:
         """``(N, 5)`` action probabilities of the agents, illegal moves (off map, into obstacles) set to 0.
@@ -330,6 +341,18 @@ def _shield_config(shield: ShieldConfig | bool | None) -> ShieldConfig | None:
 
 
 @dataclass
+class ShieldStep:
+    """What one shielded `Episode.act` decided before PIBT planned the joint move: each agent's ``first_choice``
+    ``(N,)`` (the head of its preference order, sampled from the policy's probabilities at the episode's
+    temperature times the distance bias), ``log_bias`` ``(N, 5)`` (the log of that bias; zeros without it) and
+    ``on_fallback`` ``(N,)`` bool (the agents whose order the progress fallback replaced by the distance order)."""
+
+    first_choice: np.ndarray
+    log_bias: np.ndarray
+    on_fallback: np.ndarray
+
+
+@dataclass
 class _ShieldState:
     """The shield's per-episode counters: each agent's goal at the last step, best distance to it and steps
     since that low (``patience``), the step until which it keeps distance preferences (``fallback_hold``),
@@ -349,7 +372,8 @@ class Episode:
     """One episode of a `RailgunPolicy`: its settings (``shield``: a `ShieldConfig` or None, ``sampling``: a
     `SamplingConfig` with the temperature resolved) and its own state: the sampling stream, the shield's PIBT
     priorities and progress counters. ``reset(seed=None)`` restarts it (from its seed when None);
-    ``act(state, logits=None) -> (N,)`` actions.
+    ``act(state, logits=None) -> (N,)`` actions; ``last_step`` is the last shielded act's `ShieldStep` (what it
+    chose before PIBT; None before the first).
 
     ``sampling.action_mode="sample"`` draws from the softmax (the shield's preference order is then sampled
     without replacement), ``"argmax"`` takes the most likely action (preferences sorted by probability).
@@ -386,6 +410,7 @@ class Episode:
         self.rng = np.random.default_rng(self.seed)
         self.priorities: np.ndarray | None = None
         self.state: _ShieldState | None = None
+        self.last_step: ShieldStep | None = None
 
     def act(self, state, logits: np.ndarray | None = None) -> np.ndarray:
         """Per-agent actions ``(N,)`` int64 (``logits`` ``(5, H, W)``: this state's, precomputed)."""
@@ -406,9 +431,13 @@ class Episode:
         patience = shield.patience
         # each agent's distance to its goal after each action (for the distance bias and the progress fallback)
         move_dist = _move_distances(s, nbr, positions, goals) if shield.distance_weight > 0 or patience > 0 else None
+        log_bias = np.zeros_like(probs)
         if shield.distance_weight > 0:
-            probs = distance_biased(probs, move_dist, shield.distance_weight)
+            log_bias = distance_log_bias(move_dist, shield.distance_weight)
+            probs = probs * np.exp(log_bias)
         prefs = preferences_from_scores(probs, sample=sampling.action_mode == "sample", rng=rng)
+        self.last_step = ShieldStep(first_choice=prefs[:, 0].copy(), log_bias=log_bias,
+                                    on_fallback=np.zeros(len(positions), dtype=bool))
         dist_now = s.distances.cell_distances(s.goal_cells, s.cells)
         if self.priorities is None or len(self.priorities) != len(positions) or s.t == 0:
             self.priorities = initial_priorities(dist_now, rng)
@@ -437,6 +466,7 @@ class Episode:
                 stuck_now |= st.clock < st.hold_until
             if other_period is not None and shield.switch_fallback:
                 stuck_now &= ~other_period  # that period goes back to the policy's order
+            self.last_step.on_fallback = stuck_now
             stuck = np.flatnonzero(stuck_now)
             if len(stuck):
                 # actions by ascending distance of the cell they lead to, ties by probability, blocked last

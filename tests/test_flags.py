@@ -15,6 +15,7 @@ import pytest
 from railgun_policy.data import dagger
 from railgun_policy.rl import decentralized as dec
 from railgun_policy.rl import finetune as ft
+from railgun_policy.rl import group
 from railgun_policy.rl.common import PPOConfig
 from railgun_policy.rl.sb3_policy import RLConfigError
 from railgun_policy.settings import from_arguments
@@ -26,6 +27,7 @@ COMMANDS = {  # config class: (adds the command's flags, its required flags, the
     ft.FinetuneConfig: (ft.add_arguments, ["--out", "o"], ft.FinetuneConfig()),
     dec.DecentralizedConfig: (dec.add_arguments, ["--out", "o"], dec.DecentralizedConfig()),
     dagger.DaggerConfig: (dagger.add_arguments, ["--data", "d", "--out", "o"], dagger.DaggerConfig(data="d", out="o")),
+    group.GroupConfig: (group.add_arguments, ["--out", "o"], group.GroupConfig(out="o")),
 }
 NOT_FLAGS = {"max_seconds"}  # given as --minutes
 
@@ -38,7 +40,7 @@ def _parser(cls) -> argparse.ArgumentParser:
 
 def _config(cls, argv: list[str]):
     args = _parser(cls).parse_args(COMMANDS[cls][1] + argv)
-    if cls in (TrainConfig, dagger.DaggerConfig):
+    if cls in (TrainConfig, dagger.DaggerConfig, group.GroupConfig):
         return from_arguments(cls, args)
     if cls is ft.FinetuneConfig:
         return ft.config_from_args(args)
@@ -80,6 +82,8 @@ def _changed(cls, f: dataclasses.Field, default):
         return ("a", "b"), [option, "a", "b"]
     if isinstance(default, float):
         return default * 2 + 0.5, [option, repr(default * 2 + 0.5)]
+    if default is None and "float" in str(f.type):
+        return 1.5, [option, "1.5"]
     if isinstance(default, int) or default is None and "int" in str(f.type):
         value = 3 if default is None else default + 1
         return value, [option, str(value)]

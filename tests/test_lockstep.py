@@ -74,3 +74,17 @@ def test_an_unrecorded_episode_has_no_trajectory(policy):
     assert ep.sim.done and ep.positions == []
     with pytest.raises(ValueError, match="not recorded"):
         ep.trajectory()
+
+
+def test_on_step_sees_every_step_of_every_episode_before_stop(policy):
+    seen: dict[int, list[int]] = {}
+
+    def on_step(ep):
+        seen.setdefault(ep.key, []).append(len(ep.positions) - 1)
+        assert ep.episode.last_step is not None  # the shield's record of the step just taken
+
+    out = {ep.key: ep for ep in run_lockstep(policy, _episodes(policy), batch_size=2, on_step=on_step,
+                                              stop=lambda ep: seen[ep.key][-1] >= 5)}
+    for k, ep in out.items():
+        steps = len(ep.positions) - 1
+        assert seen[k] == list(range(1, steps + 1)) and steps <= 5

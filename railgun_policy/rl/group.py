@@ -1,0 +1,279 @@
+"""Group-relative policy-gradient fine-tuning through the shield (the engine of ``railgun finetune-group``).
+
+Each update draws instances from a dataset preset's generator (the maps and scenarios `railgun data generate`
+would make with ``--seed``: keep that seed apart from the training data's and the held-out sets'), runs K
+shielded episodes of each with the current weights in lock-step (`railgun_policy.lockstep.run_lockstep`, one
+batched U-Net pass per step) and scores each by its POGEMA sum of costs. A rollout's advantage is its group's
+mean SoC minus its own, over the group's standard deviation (the group-relative baseline of GRPO and MICPO); a
+group whose rollouts all cost the same teaches nothing and is skipped.
+
+The gradient is REINFORCE on what the policy chose inside the shield: for every agent off its goal that the
+progress fallback left to the policy, the log-probability of the head of its preference order
+(`railgun_policy.policy.ShieldStep.first_choice`) under the distribution it was sampled from (the U-Net's
+logits at the shield's temperature plus the distance bias' log, illegal moves masked), times the rollout's
+advantage. ``states_per_update`` states are drawn from the update's rollouts; the loss adds ``anchor_weight``
+times KL(initial weights || model) on the agent cells of those states (`railgun_policy.train.masked_kl`). The
+U-Net stays in evaluation mode (BatchNorm statistics frozen), as the rollouts ran it.
+
+Resumable: ``OUT/last`` holds the weights and ``trainer.pt`` (optimizer state, update counter), written every
+``save_every`` updates and at the end (each file atomically); ``OUT/log.csv`` gets one line per update.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from railgun_env import Instance, Simulator
+from railgun_env.files import atomic_write
+from railgun_env.generators import sample_starts_goals
+
+from ..features import legal_action_mask
+from ..lockstep import RunningEpisode, run_lockstep
+from ..planners import pogema_costs
+from ..policy import CheckpointError, RailgunPolicy, save_checkpoint
+from ..settings import SamplingConfig, ShieldConfig, add_arguments as add_settings_arguments, from_arguments, setting
+
+__all__ = ["GroupConfig", "GroupRollout", "add_arguments", "group_advantages", "group_rollouts", "main",
+           "policy_gradient_loss", "train_group", "training_instance"]
+
+
+@dataclass(frozen=True)
+class GroupConfig:
+    """One group-relative fine-tuning run (the flags of ``railgun finetune-group`` are generated from these
+    fields)."""
+
+    out: str = setting(help="run folder (created; an unfinished run is resumed from OUT/last)")
+    init: str = setting("shipped", "checkpoint to start from; also the KL anchor")
+    preset: str = setting("mix", "dataset preset whose map generator and scenarios make the training instances")
+    seed: int = setting(1000, "map seed of the training instances: keep it apart from the seeds of the training "
+                              "data and of held-out sets")
+    rollouts: int = setting(8, "K: shielded rollouts per instance (one group)")
+    groups_per_update: int = setting(2, "instances (groups) per update")
+    states_per_update: int = setting(256, "rollout states the gradient step reads, drawn from the update's groups")
+    updates: int = setting(100, "updates in all")
+    lr: float = setting(1e-5, "AdamW learning rate (betas 0.9 / 0.999, weight decay 1e-3)")
+    anchor_weight: float = setting(1.0, "weight of KL(initial weights || model) on agent cells; 0: none")
+    max_steps: int = setting(256, "episode length of the rollouts")
+    chunk: int = setting(32, "states per U-Net pass of the gradient step")
+    save_every: int = setting(5, "updates between writes of OUT/last")
+    max_minutes: float | None = setting(None, "stop after this many minutes (resumable)", type=float)
+
+    def __post_init__(self) -> None:
+        for name in ("rollouts", "groups_per_update", "states_per_update", "updates", "max_steps", "chunk",
+                     "save_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.rollouts < 2:
+            raise ValueError(f"rollouts must be >= 2 (a group needs a mean to compare with), got {self.rollouts}")
+        if self.lr <= 0 or self.anchor_weight < 0:
+            raise ValueError(f"lr must be > 0 and anchor_weight >= 0, got {self.lr} and {self.anchor_weight}")
+
+
+@dataclass
+class GroupRollout:
+    """One shielded rollout of a group: ``positions`` ``(T+1, N, 2)``, per step ``choices`` ``(T, N)`` (each
+    agent's first preference), ``log_bias`` ``(T, N, 5)`` and ``learn`` ``(T, N)`` bool (off its goal and not on
+    the progress fallback: the steps whose choice was the policy's), and its POGEMA ``soc``."""
+
+    positions: np.ndarray
+    choices: np.ndarray
+    log_bias: np.ndarray
+    learn: np.ndarray
+    soc: int
+
+
+def training_instance(preset_name: str, seed: int, index: int, max_steps: int) -> Instance:
+    """The ``index``-th training instance: map ``index`` of the preset at ``seed``, one of its scenarios
+    (drawn from ``(seed, index)``)."""
+    from ..data.generate import map_for, scenario_seeds
+    from ..data.presets import get_preset
+
+    preset = get_preset(preset_name)
+    grid = map_for(preset, index, seed)
+    scenarios = scenario_seeds(preset, index, seed, grid)
+    agents, inst_seed = scenarios[int(np.random.default_rng([seed, index, 7]).integers(len(scenarios)))]
+    starts, goals = sample_starts_goals(grid, agents, np.random.default_rng(inst_seed))
+    return Instance(grid, starts, goals, name=grid.name, seed=inst_seed, max_episode_steps=max_steps)
+
+
+def group_rollouts(policy: RailgunPolicy, instance: Instance, rollouts: int, seed: int,
+                   shield: ShieldConfig | None = None) -> list[GroupRollout]:
+    """``rollouts`` shielded episodes of ``instance`` (sampling seeds from ``(seed, k)``) in lock-step, with what
+    the policy chose at each step."""
+    shield = shield or ShieldConfig()
+    steps: dict[int, list] = {k: [] for k in range(rollouts)}
+
+    def keep(ep: RunningEpisode) -> None:
+        last = ep.episode.last_step
+        on_goal = (ep.positions[-2] == instance.goals).all(axis=1)  # the state the step was chosen in
+        steps[ep.key].append((last.first_choice, last.log_bias, ~on_goal & ~last.on_fallback))
+
+    def episode(k: int) -> RunningEpisode:
+        sim = Simulator(instance, collision_system="soft", on_target="nothing",
+                        max_episode_steps=instance.max_episode_steps)
+        seed_k = int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
+        return RunningEpisode(k, sim, policy.episode(shield=shield, seed=seed_k), record=True)
+
+    out: dict[int, GroupRollout] = {}
+    for ep in run_lockstep(policy, (episode(k) for k in range(rollouts)), on_step=keep):
+        choices, bias, learn = (np.stack(x) for x in zip(*steps[ep.key]))
+        positions = ep.trajectory()
+        out[ep.key] = GroupRollout(positions, choices, bias, learn, int(pogema_costs(positions, instance.goals).sum()))
+    return [out[k] for k in range(rollouts)]
+
+
+def group_advantages(socs: np.ndarray) -> np.ndarray:
+    """Each rollout's advantage in its group: (mean SoC - its SoC) / the group's standard deviation; zeros
+    when every rollout cost the same."""
+    socs = np.asarray(socs, dtype=np.float64)
+    std = socs.std()
+    return np.zeros_like(socs) if std < 1e-9 else (socs.mean() - socs) / std
+
+
+def policy_gradient_loss(logits: torch.Tensor, choices: torch.Tensor, log_bias: torch.Tensor, legal: torch.Tensor,
+                         weights: torch.Tensor, temperature: float) -> torch.Tensor:
+    """Sum over agents of ``-weights * log q(choice)``, q the shield's sampling distribution: softmax over the
+    legal actions of ``logits / temperature + log_bias`` (all ``(M, 5)``; ``choices`` and ``weights`` ``(M,)``)."""
+    scores = (logits.float() / temperature + log_bias).masked_fill(~legal, float("-inf"))
+    log_q = F.log_softmax(scores, dim=1).gather(1, choices[:, None]).squeeze(1)
+    return -(weights * log_q).sum()
+
+
+def _save(out: Path, policy: RailgunPolicy, optimizer, update: int, cfg: GroupConfig) -> None:
+    save_checkpoint(out / "last", policy.model, policy.feature_set.name, {"finetune_group": asdict(cfg), "updates": update})
+    atomic_write(out / "last" / "trainer.pt", lambda tmp: torch.save({"optimizer": optimizer.state_dict(),
+                                                                      "update": update}, tmp))
+
+
+def _gradient_step(policy: RailgunPolicy, anchor, groups: list, cfg: GroupConfig, rng: np.random.Generator,
+                   temperature: float) -> dict:
+    """One AdamW step's gradient from the states of ``groups`` (``(instance, rollouts, advantages)``)."""
+    candidates = [(g, k, int(t)) for g, (_, rolls, adv) in enumerate(groups) for k, r in enumerate(rolls)
+                  if adv[k] != 0 for t in np.flatnonzero(r.learn.any(axis=1))]
+    if not candidates:
+        return {"states": 0}
+    pick = rng.choice(len(candidates), size=min(cfg.states_per_update, len(candidates)), replace=False)
+    chosen = sorted(candidates[i] for i in pick)
+    terms = sum(int(groups[g][1][k].learn[t].sum()) for g, k, t in chosen)
+    cells = sum(groups[g][0].num_agents for g, _, _ in chosen)
+    device = next(policy.model.parameters()).device
+    pg_total = kl_total = 0.0
+    by_group: dict[int, list] = {}
+    for g, k, t in chosen:
+        by_group.setdefault(g, []).append((k, t))
+    for g, items in by_group.items():
+        inst, rolls, adv = groups[g]
+        obstacles, goals = inst.grid.obstacles, inst.goals
+        for lo in range(0, len(items), cfg.chunk):
+            part = items[lo:lo + cfg.chunk]
+            feats = [policy.feature_set.build(obstacles, rolls[k].positions[t], goals, inst.distances) for k, t in part]
+            x = torch.from_numpy(policy.padded_batch(feats)).to(device)
+            out = policy.model(x)
+            batch = torch.from_numpy(np.repeat(np.arange(len(part)), inst.num_agents)).to(device)
+            pos = torch.from_numpy(np.concatenate([rolls[k].positions[t] for k, t in part])).to(device)
+            agent_logits = out[batch, :, pos[:, 0], pos[:, 1]]
+            learn = np.concatenate([rolls[k].learn[t] for k, t in part])
+            weights = np.concatenate([np.full(inst.num_agents, adv[k]) for k, _ in part]) * learn
+            pg = policy_gradient_loss(
+                agent_logits, torch.from_numpy(np.concatenate([rolls[k].choices[t] for k, t in part])).to(device),
+                torch.from_numpy(np.concatenate([rolls[k].log_bias[t] for k, t in part])).float().to(device),
+                torch.from_numpy(np.concatenate([legal_action_mask(obstacles, rolls[k].positions[t]) for k, t in part])).to(device),
+                torch.from_numpy(weights).float().to(device), temperature) / max(terms, 1)
+            loss = pg
+            if anchor is not None and cfg.anchor_weight > 0:
+                with torch.no_grad():
+                    anchor_logits = anchor(x)[batch, :, pos[:, 0], pos[:, 1]]
+                a_log_p = F.log_softmax(anchor_logits.float(), dim=1)
+                kl = (a_log_p.exp() * (a_log_p - F.log_softmax(agent_logits.float(), dim=1))).sum()
+                loss = loss + cfg.anchor_weight * kl / cells
+                kl_total += float(kl.detach()) / cells
+            loss.backward()
+            pg_total += float(pg.detach())
+    return {"states": len(chosen), "terms": terms, "pg_loss": pg_total, "anchor_kl": kl_total}
+
+
+def train_group(cfg: GroupConfig, device: str = "cpu", progress: bool = True) -> Path:
+    """Run (or resume) ``cfg``; returns the folder of the last weights."""
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    resume = (out / "last" / "trainer.pt").exists()
+    policy = RailgunPolicy.from_pretrained(out / "last" if resume else cfg.init, device=device)
+    anchor = None
+    if cfg.anchor_weight > 0:
+        anchor_policy = RailgunPolicy.from_pretrained(cfg.init, device=device)
+        if anchor_policy.feature_set.name != policy.feature_set.name:
+            raise CheckpointError(f"{cfg.init} and {out / 'last'} use different feature sets")
+        anchor = anchor_policy.model.eval().requires_grad_(False)
+    model = policy.model.eval()  # BatchNorm statistics stay as trained: the rollouts ran the model this way
+    optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), weight_decay=1e-3)
+    start = 0
+    if resume:
+        state = torch.load(out / "last" / "trainer.pt", map_location="cpu", weights_only=True)
+        optimizer.load_state_dict(state["optimizer"])
+        start = int(state["update"])
+    shield = ShieldConfig()
+    t_start = time.perf_counter()
+    update = start
+    for update in range(start, cfg.updates):
+        if cfg.max_minutes is not None and time.perf_counter() - t_start > 60 * cfg.max_minutes:
+            break
+        t0 = time.perf_counter()
+        groups = []
+        for g in range(cfg.groups_per_update):
+            index = update * cfg.groups_per_update + g
+            inst = training_instance(cfg.preset, cfg.seed, index, cfg.max_steps)
+            with torch.no_grad():
+                rolls = group_rollouts(policy, inst, cfg.rollouts, seed=cfg.seed * 1_000_003 + index, shield=shield)
+            groups.append((inst, rolls, group_advantages(np.array([r.soc for r in rolls]))))
+        t_roll = time.perf_counter() - t0
+        optimizer.zero_grad(set_to_none=True)
+        stats = _gradient_step(policy, anchor, groups, cfg, np.random.default_rng([cfg.seed, update]),
+                               SamplingConfig().resolved(True).temperature)
+        if stats["states"]:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            optimizer.step()
+        socs = [np.mean([r.soc for r in rolls]) / inst.lower_bound_soc() for inst, rolls, _ in groups]
+        spread = [np.std([r.soc for r in rolls]) / max(np.mean([r.soc for r in rolls]), 1) for _, rolls, _ in groups]
+        row = {"update": update + 1, "soc_over_lb": round(float(np.mean(socs)), 4),
+               "soc_spread": round(float(np.mean(spread)), 4), "states": stats["states"],
+               "pg_loss": round(stats.get("pg_loss", 0.0), 5), "anchor_kl": round(stats.get("anchor_kl", 0.0), 5),
+               "rollout_s": round(t_roll, 1), "step_s": round(time.perf_counter() - t0 - t_roll, 1)}
+        _append_row(out / "log.csv", row)
+        if progress:
+            print(" ".join(f"{k}={v}" for k, v in row.items()), flush=True)
+        if (update + 1) % cfg.save_every == 0:
+            _save(out, policy, optimizer, update + 1, cfg)
+    else:
+        update = cfg.updates
+    _save(out, policy, optimizer, update, cfg)
+    return out / "last"
+
+
+def _append_row(path: Path, row: dict) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            w.writeheader()
+        w.writerow(row)
+
+
+def add_arguments(ap) -> None:
+    """Arguments of ``railgun finetune-group``: the `GroupConfig` fields' and ``--device``."""
+    add_settings_arguments(ap, GroupConfig)
+    ap.add_argument("--device", default="cpu", help="torch device of the U-Net")
+
+
+def main(args) -> int:
+    """``railgun finetune-group``."""
+    cfg = from_arguments(GroupConfig, args)
+    last = train_group(cfg, device=args.device)
+    print(f"weights: {last}")
+    return 0

@@ -1,0 +1,137 @@
+"""Group-relative policy gradient through the shield (`railgun_policy.rl.group`): advantages and the loss by hand,
+the sign of its step, what the rollouts record against the moves the agents made, and a run that resumes."""
+
+from __future__ import annotations
+
+import csv
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from railgun_env import Grid, Instance
+from railgun_env.generators import make_instance
+from railgun_policy.planners import pogema_costs
+from railgun_policy.policy import RailgunPolicy
+from railgun_policy.rl.group import (GroupConfig, group_advantages, group_rollouts, policy_gradient_loss, train_group,
+                                     training_instance)
+from railgun_policy.settings import ShieldConfig
+
+MOVES = np.array([(0, 0), (-1, 0), (1, 0), (0, -1), (0, 1)])
+
+
+@pytest.fixture(scope="module")
+def policy() -> RailgunPolicy:
+    torch.manual_seed(0)
+    return RailgunPolicy.from_preset("tiny", seed=0)
+
+
+def test_advantages_are_the_group_mean_minus_the_cost_over_the_spread():
+    adv = group_advantages(np.array([10, 12, 14]))
+    std = math.sqrt(8 / 3)
+    np.testing.assert_allclose(adv, [2 / std, 0.0, -2 / std])
+    np.testing.assert_array_equal(group_advantages(np.array([7, 7, 7, 7])), np.zeros(4))
+
+
+def test_loss_by_hand():
+    logits = torch.zeros(3, 5)
+    logits[2, 0] = 1.0
+    log_bias = torch.zeros(3, 5)
+    log_bias[1, 1] = 2.0
+    legal = torch.ones(3, 5, dtype=torch.bool)
+    legal[1, 2:] = False  # agent 1 may only wait or go up
+    choices = torch.tensor([3, 1, 0])
+    weights = torch.tensor([1.0, 2.0, -0.5])
+    got = policy_gradient_loss(logits, choices, log_bias, legal, weights, temperature=0.5)
+    # agent 0: uniform over 5; agent 1: scores (0, 2) over its two legal actions; agent 2: scores (2, 0, 0, 0, 0)
+    want = -(1.0 * math.log(1 / 5) + 2.0 * math.log(math.e ** 2 / (1 + math.e ** 2))
+             - 0.5 * math.log(math.e ** 2 / (math.e ** 2 + 4)))
+    assert float(got) == pytest.approx(want, rel=1e-6)
+
+
+@pytest.mark.parametrize("weight", [1.0, -1.0])
+def test_a_step_raises_the_choice_of_a_better_rollout_and_lowers_a_worse_one(weight):
+    logits = torch.zeros(1, 5, requires_grad=True)
+    log_bias = torch.tensor([[0.0, 2.0, -2.0, 0.0, 0.0]])
+    legal = torch.ones(1, 5, dtype=torch.bool)
+    choice = torch.tensor([3])
+
+    def q() -> float:
+        return float(torch.softmax(logits.detach() / 0.3 + log_bias, dim=1)[0, 3])
+
+    before = q()
+    policy_gradient_loss(logits, choice, log_bias, legal, torch.tensor([weight]), 0.3).backward()
+    with torch.no_grad():
+        logits -= 0.1 * logits.grad
+    assert (q() > before) if weight > 0 else (q() < before)
+
+
+def test_a_lone_agent_moves_as_its_recorded_choice(policy):
+    grid = Grid(np.zeros((6, 7), dtype=bool))
+    inst = Instance(grid, np.array([[0, 0]]), np.array([[4, 5]]), max_episode_steps=40)
+    rolls = group_rollouts(policy, inst, rollouts=3, seed=5)
+    assert len(rolls) == 3
+    for r in rolls:
+        T = len(r.positions) - 1
+        assert r.choices.shape == (T, 1) and r.learn.shape == (T, 1) and r.log_bias.shape == (T, 1, 5)
+        for t in range(T):
+            on_goal = (r.positions[t] == inst.goals).all()
+            if on_goal:
+                assert not r.learn[t, 0]
+            if r.learn[t, 0]:  # the policy's own step: alone on an open map PIBT grants its first choice
+                moved = r.positions[t + 1, 0] - r.positions[t, 0]
+                np.testing.assert_array_equal(moved, MOVES[r.choices[t, 0]])
+            # the distance bias by hand: +2 for a move that closes in, -2 for one that backs off, 0 to wait
+            d = np.abs(r.positions[t, 0] - inst.goals[0]).sum()
+            for a in range(5):
+                nxt = r.positions[t, 0] + MOVES[a]
+                if 0 <= nxt[0] < 6 and 0 <= nxt[1] < 7:
+                    assert r.log_bias[t, 0, a] == pytest.approx(-2.0 * (np.abs(nxt - inst.goals[0]).sum() - d))
+        assert r.soc == int(pogema_costs(r.positions, inst.goals).sum())
+
+
+def test_rollouts_of_a_crowd_keep_their_invariants(policy):
+    inst = make_instance("random", 8, seed=3, height=12, width=12, density=0.15)
+    inst = Instance(inst.grid, inst.starts, inst.goals, max_episode_steps=48)
+    rolls = group_rollouts(policy, inst, rollouts=4, seed=0, shield=ShieldConfig(distance_weight=0.0))
+    for r in rolls:
+        on_goal = (r.positions[:-1] == inst.goals[None]).all(axis=2)
+        assert not (r.learn & on_goal).any()
+        assert ((r.choices >= 0) & (r.choices < 5)).all()
+        assert not r.log_bias.any()  # no distance bias asked for
+        assert r.soc == int(pogema_costs(r.positions, inst.goals).sum())
+    # the rollouts are seeded apart: some two of them differ
+    assert any(not np.array_equal(a.positions, b.positions) for a in rolls for b in rolls if a is not b)
+
+
+def test_training_instances_come_from_the_preset_and_are_reproducible():
+    a = training_instance("tiny-mix", 1000, 3, 64)
+    b = training_instance("tiny-mix", 1000, 3, 64)
+    np.testing.assert_array_equal(a.starts, b.starts)
+    assert a.max_episode_steps == 64 and a.grid.name == "tiny-mix-map-00003"
+
+
+def test_a_run_moves_the_weights_logs_and_resumes(policy, tmp_path):
+    init = tmp_path / "init"
+    policy.save(init)
+    cfg = GroupConfig(out=str(tmp_path / "run"), init=str(init), preset="tiny-mix", rollouts=3, groups_per_update=2,
+                      states_per_update=24, updates=2, lr=1e-3, max_steps=32, save_every=1)
+    last = train_group(cfg, progress=False)
+    start = RailgunPolicy.from_pretrained(init).model.state_dict()
+    tuned = RailgunPolicy.from_pretrained(last).model.state_dict()
+    assert any(not torch.equal(start[k], tuned[k]) for k in start if start[k].is_floating_point())
+    state = torch.load(last / "trainer.pt", weights_only=True)
+    assert state["update"] == 2
+    train_group(GroupConfig(**{**cfg.__dict__, "updates": 3}), progress=False)
+    with open(tmp_path / "run" / "log.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["update"]) for r in rows] == [1, 2, 3]
+    assert all(float(r["soc_over_lb"]) >= 1.0 for r in rows)
+    assert torch.load(last / "trainer.pt", weights_only=True)["update"] == 3
+
+
+@pytest.mark.parametrize("field, value", [("rollouts", 1), ("updates", 0), ("lr", 0.0), ("anchor_weight", -1.0)])
+def test_bad_settings_are_refused_by_name(field, value):
+    with pytest.raises(ValueError, match=field):
+        GroupConfig(out="o", **{field: value})
