@@ -14,7 +14,7 @@ from railgun_env import Grid, Instance
 from railgun_env.generators import make_instance
 from railgun_policy.planners import pogema_costs
 from railgun_policy.policy import RailgunPolicy
-from railgun_policy.rl.group import (GroupConfig, group_advantages, group_rollouts, policy_gradient_loss, train_group,
+from railgun_policy.rl.group import (GroupConfig, agent_advantages, group_advantages, group_rollouts, policy_gradient_loss, train_group,
                                      training_instance)
 from railgun_policy.settings import ShieldConfig
 
@@ -32,6 +32,17 @@ def test_advantages_are_the_group_mean_minus_the_cost_over_the_spread():
     std = math.sqrt(8 / 3)
     np.testing.assert_allclose(adv, [2 / std, 0.0, -2 / std])
     np.testing.assert_array_equal(group_advantages(np.array([7, 7, 7, 7])), np.zeros(4))
+
+
+def test_agent_credit_mixes_each_agent_s_own_cost_into_the_team_advantage():
+    costs = np.array([[3, 10], [5, 10], [7, 10]])  # agent 1 costs the same in every rollout
+    team = group_advantages(costs.sum(axis=1))  # SoC 13, 15, 17
+    np.testing.assert_allclose(agent_advantages(costs, 0.0), np.repeat(team[:, None], 2, axis=1))
+    own0 = np.array([2, 0, -2]) / math.sqrt(8 / 3)
+    got = agent_advantages(costs, 0.25)
+    np.testing.assert_allclose(got[:, 0], 0.75 * team + 0.25 * own0)
+    np.testing.assert_allclose(got[:, 1], 0.75 * team)  # no spread of its own: the team's share only
+    np.testing.assert_allclose(agent_advantages(costs, 1.0)[:, 1], 0.0)
 
 
 def test_loss_by_hand():
@@ -116,22 +127,25 @@ def test_a_run_moves_the_weights_logs_and_resumes(policy, tmp_path):
     init = tmp_path / "init"
     policy.save(init)
     cfg = GroupConfig(out=str(tmp_path / "run"), init=str(init), preset="tiny-mix", rollouts=3, groups_per_update=2,
-                      states_per_update=24, updates=2, lr=1e-3, max_steps=32, save_every=1)
+                      states_per_update=24, updates=2, lr=1e-3, max_steps=32, save_every=1, agent_credit=0.5)
     last = train_group(cfg, progress=False)
     start = RailgunPolicy.from_pretrained(init).model.state_dict()
     tuned = RailgunPolicy.from_pretrained(last).model.state_dict()
     assert any(not torch.equal(start[k], tuned[k]) for k in start if start[k].is_floating_point())
     state = torch.load(last / "trainer.pt", weights_only=True)
     assert state["update"] == 2
+    with open(tmp_path / "run" / "log.csv", "a") as f:  # a line of an update done after the last save
+        f.write("3,9.9,0,0,0,0,0,0\n")
     train_group(GroupConfig(**{**cfg.__dict__, "updates": 3}), progress=False)
     with open(tmp_path / "run" / "log.csv") as f:
         rows = list(csv.DictReader(f))
     assert [int(r["update"]) for r in rows] == [1, 2, 3]
-    assert all(float(r["soc_over_lb"]) >= 1.0 for r in rows)
+    assert all(1.0 <= float(r["soc_over_lb"]) < 9.9 for r in rows)  # the unsaved update's line was redone
     assert torch.load(last / "trainer.pt", weights_only=True)["update"] == 3
 
 
-@pytest.mark.parametrize("field, value", [("rollouts", 1), ("updates", 0), ("lr", 0.0), ("anchor_weight", -1.0)])
+@pytest.mark.parametrize("field, value", [("rollouts", 1), ("updates", 0), ("lr", 0.0), ("anchor_weight", -1.0),
+                                         ("agent_credit", 1.5)])
 def test_bad_settings_are_refused_by_name(field, value):
     with pytest.raises(ValueError, match=field):
         GroupConfig(out="o", **{field: value})

@@ -5,7 +5,9 @@ would make with ``--seed``: keep that seed apart from the training data's and th
 shielded episodes of each with the current weights in lock-step (`railgun_policy.lockstep.run_lockstep`, one
 batched U-Net pass per step) and scores each by its POGEMA sum of costs. A rollout's advantage is its group's
 mean SoC minus its own, over the group's standard deviation (the group-relative baseline of GRPO and MICPO); a
-group whose rollouts all cost the same teaches nothing and is skipped.
+group whose rollouts all cost the same teaches nothing and is skipped. With ``agent_credit`` c > 0 each agent's
+advantage is (1 - c) times its rollout's plus c times its own: its mean cost over the group minus its cost in
+this rollout, over its spread (one team scalar over a hundred agents says little about any one of them).
 
 The gradient is REINFORCE on what the policy chose inside the shield: for every agent off its goal that the
 progress fallback left to the policy, the log-probability of the head of its preference order
@@ -31,7 +33,7 @@ import torch
 import torch.nn.functional as F
 
 from railgun_env import Instance, Simulator
-from railgun_env.files import atomic_write
+from railgun_env.files import atomic_write, atomic_write_text
 from railgun_env.generators import sample_starts_goals
 
 from ..features import legal_action_mask
@@ -40,7 +42,7 @@ from ..planners import pogema_costs
 from ..policy import CheckpointError, RailgunPolicy, save_checkpoint
 from ..settings import SamplingConfig, ShieldConfig, add_arguments as add_settings_arguments, from_arguments, setting
 
-__all__ = ["GroupConfig", "GroupRollout", "add_arguments", "group_advantages", "group_rollouts", "main",
+__all__ = ["GroupConfig", "GroupRollout", "add_arguments", "agent_advantages", "group_advantages", "group_rollouts", "main",
            "policy_gradient_loss", "train_group", "training_instance"]
 
 
@@ -60,6 +62,8 @@ class GroupConfig:
     updates: int = setting(100, "updates in all")
     lr: float = setting(1e-5, "AdamW learning rate (betas 0.9 / 0.999, weight decay 1e-3)")
     anchor_weight: float = setting(1.0, "weight of KL(initial weights || model) on agent cells; 0: none")
+    agent_credit: float = setting(0.0, "c in [0, 1]: an agent's advantage is (1 - c) x its rollout's plus c x its "
+                                       "own (its group mean cost minus its cost, over its spread in the group)")
     max_steps: int = setting(256, "episode length of the rollouts")
     chunk: int = setting(32, "states per U-Net pass of the gradient step")
     save_every: int = setting(5, "updates between writes of OUT/last")
@@ -74,19 +78,26 @@ class GroupConfig:
             raise ValueError(f"rollouts must be >= 2 (a group needs a mean to compare with), got {self.rollouts}")
         if self.lr <= 0 or self.anchor_weight < 0:
             raise ValueError(f"lr must be > 0 and anchor_weight >= 0, got {self.lr} and {self.anchor_weight}")
+        if not 0.0 <= self.agent_credit <= 1.0:
+            raise ValueError(f"agent_credit must lie in [0, 1], got {self.agent_credit}")
 
 
 @dataclass
 class GroupRollout:
     """One shielded rollout of a group: ``positions`` ``(T+1, N, 2)``, per step ``choices`` ``(T, N)`` (each
     agent's first preference), ``log_bias`` ``(T, N, 5)`` and ``learn`` ``(T, N)`` bool (off its goal and not on
-    the progress fallback: the steps whose choice was the policy's), and its POGEMA ``soc``."""
+    the progress fallback: the steps whose choice was the policy's), and its POGEMA ``costs`` ``(N,)`` per agent
+    (``soc`` their sum)."""
 
     positions: np.ndarray
     choices: np.ndarray
     log_bias: np.ndarray
     learn: np.ndarray
-    soc: int
+    costs: np.ndarray
+
+    @property
+    def soc(self) -> int:
+        return int(self.costs.sum())
 
 
 def training_instance(preset_name: str, seed: int, index: int, max_steps: int) -> Instance:
@@ -125,7 +136,7 @@ def group_rollouts(policy: RailgunPolicy, instance: Instance, rollouts: int, see
     for ep in run_lockstep(policy, (episode(k) for k in range(rollouts)), on_step=keep):
         choices, bias, learn = (np.stack(x) for x in zip(*steps[ep.key]))
         positions = ep.trajectory()
-        out[ep.key] = GroupRollout(positions, choices, bias, learn, int(pogema_costs(positions, instance.goals).sum()))
+        out[ep.key] = GroupRollout(positions, choices, bias, learn, pogema_costs(positions, instance.goals))
     return [out[k] for k in range(rollouts)]
 
 
@@ -135,6 +146,19 @@ def group_advantages(socs: np.ndarray) -> np.ndarray:
     socs = np.asarray(socs, dtype=np.float64)
     std = socs.std()
     return np.zeros_like(socs) if std < 1e-9 else (socs.mean() - socs) / std
+
+
+def agent_advantages(costs: np.ndarray, agent_credit: float) -> np.ndarray:
+    """``(K, N)`` advantages of every agent in each of a group's K rollouts (``costs`` ``(K, N)``): ``1 - c``
+    times its rollout's `group_advantages` plus ``c`` times its own (its mean cost over the group minus its
+    cost, over its standard deviation there; 0 where the agent's cost never varies)."""
+    costs = np.asarray(costs, dtype=np.float64)
+    team = group_advantages(costs.sum(axis=1))[:, None]
+    if agent_credit <= 0:
+        return np.broadcast_to(team, costs.shape).copy()
+    std = costs.std(axis=0)
+    own = np.where(std > 1e-9, (costs.mean(axis=0) - costs) / np.where(std > 1e-9, std, 1.0), 0.0)
+    return (1.0 - agent_credit) * team + agent_credit * own
 
 
 def policy_gradient_loss(logits: torch.Tensor, choices: torch.Tensor, log_bias: torch.Tensor, legal: torch.Tensor,
@@ -154,9 +178,9 @@ def _save(out: Path, policy: RailgunPolicy, optimizer, update: int, cfg: GroupCo
 
 def _gradient_step(policy: RailgunPolicy, anchor, groups: list, cfg: GroupConfig, rng: np.random.Generator,
                    temperature: float) -> dict:
-    """One AdamW step's gradient from the states of ``groups`` (``(instance, rollouts, advantages)``)."""
+    """One AdamW step's gradient from the states of ``groups`` (``(instance, rollouts, (K, N) advantages)``)."""
     candidates = [(g, k, int(t)) for g, (_, rolls, adv) in enumerate(groups) for k, r in enumerate(rolls)
-                  if adv[k] != 0 for t in np.flatnonzero(r.learn.any(axis=1))]
+                  if adv[k].any() for t in np.flatnonzero(r.learn.any(axis=1))]
     if not candidates:
         return {"states": 0}
     pick = rng.choice(len(candidates), size=min(cfg.states_per_update, len(candidates)), replace=False)
@@ -180,7 +204,7 @@ def _gradient_step(policy: RailgunPolicy, anchor, groups: list, cfg: GroupConfig
             pos = torch.from_numpy(np.concatenate([rolls[k].positions[t] for k, t in part])).to(device)
             agent_logits = out[batch, :, pos[:, 0], pos[:, 1]]
             learn = np.concatenate([rolls[k].learn[t] for k, t in part])
-            weights = np.concatenate([np.full(inst.num_agents, adv[k]) for k, _ in part]) * learn
+            weights = np.concatenate([adv[k] for k, _ in part]) * learn
             pg = policy_gradient_loss(
                 agent_logits, torch.from_numpy(np.concatenate([rolls[k].choices[t] for k, t in part])).to(device),
                 torch.from_numpy(np.concatenate([rolls[k].log_bias[t] for k, t in part])).float().to(device),
@@ -218,6 +242,7 @@ def train_group(cfg: GroupConfig, device: str = "cpu", progress: bool = True) ->
         state = torch.load(out / "last" / "trainer.pt", map_location="cpu", weights_only=True)
         optimizer.load_state_dict(state["optimizer"])
         start = int(state["update"])
+        _trim_log(out / "log.csv", start)  # lines of updates after the last save are redone
     shield = ShieldConfig()
     t_start = time.perf_counter()
     update = start
@@ -231,7 +256,7 @@ def train_group(cfg: GroupConfig, device: str = "cpu", progress: bool = True) ->
             inst = training_instance(cfg.preset, cfg.seed, index, cfg.max_steps)
             with torch.no_grad():
                 rolls = group_rollouts(policy, inst, cfg.rollouts, seed=cfg.seed * 1_000_003 + index, shield=shield)
-            groups.append((inst, rolls, group_advantages(np.array([r.soc for r in rolls]))))
+            groups.append((inst, rolls, agent_advantages(np.stack([r.costs for r in rolls]), cfg.agent_credit)))
         t_roll = time.perf_counter() - t0
         optimizer.zero_grad(set_to_none=True)
         stats = _gradient_step(policy, anchor, groups, cfg, np.random.default_rng([cfg.seed, update]),
@@ -254,6 +279,15 @@ def train_group(cfg: GroupConfig, device: str = "cpu", progress: bool = True) ->
         update = cfg.updates
     _save(out, policy, optimizer, update, cfg)
     return out / "last"
+
+
+def _trim_log(path: Path, updates: int) -> None:
+    """Keep the header and the lines of the first ``updates`` updates of ``log.csv`` (atomically)."""
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines(keepends=True)
+    kept = lines[:1] + [line for line in lines[1:] if int(line.split(",", 1)[0]) <= updates]
+    atomic_write_text(path, "".join(kept))
 
 
 def _append_row(path: Path, row: dict) -> None:
