@@ -133,8 +133,8 @@ def load_anchor(checkpoint: str | Path, feature_set: str, device, channels_last:
     return model.to(memory_format=torch.channels_last) if channels_last else model
 
 
-def load_trainer_state(path: Path) -> dict:
-    """The optimizer state and counters saved beside ``last/``'s weights.
+def load_trainer_state(path: Path, keys: tuple[str, ...] = ("optimizer", "epoch", "step", "best")) -> dict:
+    """The optimizer state and counters (``keys``, all required) saved beside ``last/``'s weights.
 
     Loaded with ``weights_only=True``: tensors, numbers and containers only, so a pickle payload placed in
     the file is refused (`CheckpointError`) instead of being run."""
@@ -143,7 +143,7 @@ def load_trainer_state(path: Path) -> dict:
     except Exception as exc:  # torch raises UnpicklingError / RuntimeError for anything but plain state
         raise CheckpointError(f"{path}: not a trainer state this version can load safely ({type(exc).__name__}: "
                               f"{str(exc).splitlines()[0] if str(exc) else ''})") from exc
-    missing = {"optimizer", "epoch", "step", "best"} - set(state if isinstance(state, dict) else ())
+    missing = set(keys) - set(state if isinstance(state, dict) else ())
     if missing:
         raise CheckpointError(f"{path}: trainer state lacks {sorted(missing)}")
     return state

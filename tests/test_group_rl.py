@@ -13,7 +13,7 @@ import torch
 from railgun_env import Grid, Instance
 from railgun_env.generators import make_instance
 from railgun_policy.planners import pogema_costs
-from railgun_policy.policy import RailgunPolicy
+from railgun_policy.policy import CheckpointError, RailgunPolicy
 from railgun_policy.rl.group import (GroupConfig, agent_advantages, group_advantages, group_rollouts, policy_gradient_loss, train_group,
                                      training_instance)
 from railgun_policy.settings import ShieldConfig
@@ -142,6 +142,15 @@ def test_a_run_moves_the_weights_logs_and_resumes(policy, tmp_path):
     assert [int(r["update"]) for r in rows] == [1, 2, 3]
     assert all(1.0 <= float(r["soc_over_lb"]) < 9.9 for r in rows)  # the unsaved update's line was redone
     assert torch.load(last / "trainer.pt", weights_only=True)["update"] == 3
+
+
+def test_a_corrupt_trainer_state_is_refused_by_name(policy, tmp_path):
+    run = tmp_path / "run"
+    policy.save(run / "last")
+    (run / "last" / "trainer.pt").write_bytes(b"not a torch file")
+    with pytest.raises(CheckpointError, match="trainer.pt"):
+        train_group(GroupConfig(out=str(run), init=str(run / "last"), preset="tiny-mix", rollouts=2, updates=1),
+                    progress=False)
 
 
 @pytest.mark.parametrize("field, value", [("rollouts", 1), ("updates", 0), ("lr", 0.0), ("anchor_weight", -1.0),

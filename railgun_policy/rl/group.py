@@ -41,6 +41,7 @@ from ..lockstep import RunningEpisode, run_lockstep
 from ..planners import pogema_costs
 from ..policy import CheckpointError, RailgunPolicy, save_checkpoint
 from ..settings import SamplingConfig, ShieldConfig, add_arguments as add_settings_arguments, from_arguments, setting
+from ..train import load_trainer_state
 
 __all__ = ["GroupConfig", "GroupRollout", "add_arguments", "agent_advantages", "group_advantages", "group_rollouts", "main",
            "policy_gradient_loss", "train_group", "training_instance"]
@@ -239,7 +240,7 @@ def train_group(cfg: GroupConfig, device: str = "cpu", progress: bool = True) ->
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), weight_decay=1e-3)
     start = 0
     if resume:
-        state = torch.load(out / "last" / "trainer.pt", map_location="cpu", weights_only=True)
+        state = load_trainer_state(out / "last" / "trainer.pt", keys=("optimizer", "update"))
         optimizer.load_state_dict(state["optimizer"])
         start = int(state["update"])
         _trim_log(out / "log.csv", start)  # lines of updates after the last save are redone
