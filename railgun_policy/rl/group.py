@@ -23,7 +23,6 @@ Resumable: ``OUT/last`` holds the weights and ``trainer.pt`` (optimizer state, u
 
 from __future__ import annotations
 
-import csv
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -41,7 +40,7 @@ from ..lockstep import RunningEpisode, run_lockstep
 from ..planners import pogema_costs
 from ..policy import CheckpointError, RailgunPolicy, save_checkpoint
 from ..settings import SamplingConfig, ShieldConfig, add_arguments as add_settings_arguments, from_arguments, setting
-from ..train import load_trainer_state
+from ..train import _append_csv, load_trainer_state
 
 __all__ = ["GroupConfig", "GroupRollout", "add_arguments", "agent_advantages", "group_advantages", "group_rollouts", "main",
            "policy_gradient_loss", "train_group", "training_instance"]
@@ -271,7 +270,7 @@ def train_group(cfg: GroupConfig, device: str = "cpu", progress: bool = True) ->
                "soc_spread": round(float(np.mean(spread)), 4), "states": stats["states"],
                "pg_loss": round(stats.get("pg_loss", 0.0), 5), "anchor_kl": round(stats.get("anchor_kl", 0.0), 5),
                "rollout_s": round(t_roll, 1), "step_s": round(time.perf_counter() - t0 - t_roll, 1)}
-        _append_row(out / "log.csv", row)
+        _append_csv(out / "log.csv", row)
         if progress:
             print(" ".join(f"{k}={v}" for k, v in row.items()), flush=True)
         if (update + 1) % cfg.save_every == 0:
@@ -289,15 +288,6 @@ def _trim_log(path: Path, updates: int) -> None:
     lines = path.read_text().splitlines(keepends=True)
     kept = lines[:1] + [line for line in lines[1:] if int(line.split(",", 1)[0]) <= updates]
     atomic_write_text(path, "".join(kept))
-
-
-def _append_row(path: Path, row: dict) -> None:
-    new = not path.exists()
-    with open(path, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            w.writeheader()
-        w.writerow(row)
 
 
 def add_arguments(ap) -> None:
