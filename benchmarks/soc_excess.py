@@ -5,7 +5,8 @@ its first arrival: the excess over LaCAM* up to the first arrival (a slower way 
 agent reached its goal, was moved off it, and came back later: its cost runs to the last return). Beside these:
 how often an agent on its goal leaves it, the share of those leaves where another agent entered the cell at the
 same step (a push: PIBT moves a low-priority agent out of a higher one's way), and the share of the off-goal
-agent-steps that the shield planned on the progress fallback's distance order (`Episode.last_step`) rather than
+agent-steps that the shield planned on the progress fallback's distance order (`Episode.last_step`, read after each step through
+`run_lockstep`'s ``on_step``) rather than
 on the policy's preferences. Every per-agent sum is checked against the simulator's SoC.
 
 Prints one markdown table per set and agent count. Run from the repository root:
@@ -26,6 +27,7 @@ import numpy as np
 
 from railgun_policy.evaluation.algorithms import episode_seed, load_policy, make_simulator, run_lacam
 from railgun_policy.evaluation.suite import discover_suite, load_suite
+from railgun_policy.lockstep import RunningEpisode, run_lockstep
 from railgun_policy.planners import pogema_costs
 from railgun_policy.settings import ShieldConfig
 
@@ -43,27 +45,25 @@ def costs_and_first_arrivals(trajectory: np.ndarray, goals: np.ndarray) -> tuple
 
 
 def shield_episode(policy, instance, shield: ShieldConfig, seed: int) -> dict:
-    """One shielded episode with its trajectory, goal leaves, pushes and fallback agent-steps."""
-    sim = make_simulator(instance)
-    episode = policy.episode(shield=shield, seed=episode_seed(instance, seed))
+    """One shielded episode (`run_lockstep`) with its trajectory, goal leaves, pushes and fallback agent-steps."""
     goals = np.asarray(instance.goals, dtype=np.int64)
-    positions = [sim.positions]
-    leaves = pushes = off_goal_steps = fallback_steps = 0
-    while not sim.done:
-        before = positions[-1]
-        sim.step(episode.act(sim))
-        after = sim.positions
-        positions.append(after)
+    counts = dict(leaves=0, pushes=0, off_goal_steps=0, fallback_steps=0)
+
+    def observe(ep: RunningEpisode) -> None:
+        before, after = ep.positions[-2], ep.positions[-1]
         on_before = (before == goals).all(axis=1)
-        off_goal_steps += int((~on_before).sum())
-        fallback_steps += int((episode.last_step.on_fallback & ~on_before).sum())
+        counts["off_goal_steps"] += int((~on_before).sum())
+        counts["fallback_steps"] += int((ep.episode.last_step.on_fallback & ~on_before).sum())
         left = np.flatnonzero(on_before & ~(after == goals).all(axis=1))
-        leaves += len(left)
+        counts["leaves"] += len(left)
         if len(left):
             taken = {tuple(p) for p in after}
-            pushes += sum(tuple(goals[i]) in taken for i in left)
-    return dict(trajectory=np.stack(positions), metrics=sim.metrics(), leaves=leaves, pushes=pushes,
-                off_goal_steps=off_goal_steps, fallback_steps=fallback_steps)
+            counts["pushes"] += sum(tuple(goals[i]) in taken for i in left)
+
+    start = RunningEpisode(0, make_simulator(instance), policy.episode(shield=shield, seed=episode_seed(instance, seed)),
+                           record=True)
+    (ep,) = run_lockstep(policy, [start], on_step=observe)
+    return dict(trajectory=ep.trajectory(), metrics=ep.sim.metrics(), **counts)
 
 
 def main() -> None:
