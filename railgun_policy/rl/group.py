@@ -38,9 +38,9 @@ from railgun_env.generators import sample_starts_goals
 from ..features import legal_action_mask
 from ..lockstep import RunningEpisode, run_lockstep
 from ..planners import pogema_costs
-from ..policy import CheckpointError, RailgunPolicy, save_checkpoint
+from ..policy import RailgunPolicy, save_checkpoint
 from ..settings import SamplingConfig, ShieldConfig, add_arguments as add_settings_arguments, from_arguments, setting
-from ..train import _append_csv, load_trainer_state
+from ..train import _append_csv, load_anchor, load_trainer_state, masked_kl
 
 __all__ = ["GroupConfig", "GroupRollout", "add_arguments", "agent_advantages", "group_advantages", "group_rollouts", "main",
            "policy_gradient_loss", "train_group", "training_instance"]
@@ -214,8 +214,8 @@ def _gradient_step(policy: RailgunPolicy, anchor, groups: list, cfg: GroupConfig
             if anchor is not None and cfg.anchor_weight > 0:
                 with torch.no_grad():
                     anchor_logits = anchor(x)[batch, :, pos[:, 0], pos[:, 1]]
-                a_log_p = F.log_softmax(anchor_logits.float(), dim=1)
-                kl = (a_log_p.exp() * (a_log_p - F.log_softmax(agent_logits.float(), dim=1))).sum()
+                every_agent = torch.ones(len(agent_logits), device=device)
+                kl = masked_kl(anchor_logits, agent_logits, every_agent) * len(agent_logits)  # the chunk's sum
                 loss = loss + cfg.anchor_weight * kl / cells
                 kl_total += float(kl.detach()) / cells
             loss.backward()
@@ -229,12 +229,8 @@ def train_group(cfg: GroupConfig, device: str = "cpu", progress: bool = True) ->
     out.mkdir(parents=True, exist_ok=True)
     resume = (out / "last" / "trainer.pt").exists()
     policy = RailgunPolicy.from_pretrained(out / "last" if resume else cfg.init, device=device)
-    anchor = None
-    if cfg.anchor_weight > 0:
-        anchor_policy = RailgunPolicy.from_pretrained(cfg.init, device=device)
-        if anchor_policy.feature_set.name != policy.feature_set.name:
-            raise CheckpointError(f"{cfg.init} and {out / 'last'} use different feature sets")
-        anchor = anchor_policy.model.eval().requires_grad_(False)
+    anchor = (load_anchor(cfg.init, policy.feature_set.name, device, channels_last=False)
+              if cfg.anchor_weight > 0 else None)
     model = policy.model.eval()  # BatchNorm statistics stay as trained: the rollouts ran the model this way
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), weight_decay=1e-3)
     start = 0
