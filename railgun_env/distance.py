@@ -281,7 +281,7 @@ def _walk_distance(codes, row, v, goal, w, h):
 
 
 @nb.njit(cache=True, nogil=True)
-def _step_delta(codes, row, u, v):
+def step_delta(codes, row, u, v):
     """``dist[v] - dist[u]`` for adjacent reachable cells ``u``, ``v`` (0 when ``u == v``)."""
     if u == v:
         return 0
@@ -303,7 +303,7 @@ def _agent_distances(codes, rows, cells, goals, memo_cells, memo_goals, memo_d, 
                 if memo_d[i] >= UNREACHABLE:
                     d = np.int64(UNREACHABLE)
                 elif code_at(codes, row, v) != 3:
-                    d = memo_d[i] + _step_delta(codes, row, m, v)
+                    d = memo_d[i] + step_delta(codes, row, m, v)
         if d < 0:
             d = _walk_distance(codes, row, v, g, w, h)
         out[i] = d
@@ -335,7 +335,7 @@ def _neighbour_costs(codes, rows, cells, here, w, h, out):
             elif d >= big:
                 out[i, a] = big
             else:
-                out[i, a] = d + _step_delta(codes, row, v, u)
+                out[i, a] = d + step_delta(codes, row, v, u)
 
 
 def pack_codes(fields: np.ndarray) -> np.ndarray:

@@ -82,6 +82,14 @@ class ShieldConfig:
         "the rule switch alternates the progress fallback too: in every other period of rule_switch steps "
         "without a new low the agent plans with the policy's preferences instead of the distance order (and "
         "its fallback hold is suspended), so a group that livelocks on distance orders gets the policy's")
+    push_cost: float = setting(0.0,
+        "lambda: entering the cell of an agent settled on its goal costs lambda * (steps since it arrived + 2) more "
+        "in the cost-to-go behind the distance bias and the fallback, so agents in transit detour where a detour "
+        "is cheaper than the push (one-shot MAPF: a push late in an episode costs the pushed agent all its time "
+        "since arriving); 0: off")
+    push_radius: int = setting(16,
+        "push_cost counts the settled agents within this many steps of an agent (its detours are planned in that "
+        "ball, beyond it by distance)")
 
     def __post_init__(self) -> None:
         _check_int(self, "patience", minimum=0)
@@ -92,6 +100,8 @@ class ShieldConfig:
         _check_bool(self, "step_aside")
         _check_int(self, "rule_switch", minimum=0)
         _check_bool(self, "switch_fallback")
+        _check_float(self, "push_cost", minimum=0.0)
+        _check_int(self, "push_radius", minimum=1)
 
 
 @dataclass(frozen=True)

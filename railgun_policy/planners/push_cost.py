@@ -1,0 +1,112 @@
+"""Cost-to-go with a price on pushing settled agents (the shield's ``push_cost`` routing).
+
+In one-shot MAPF an agent's cost runs to its final arrival, so pushing an agent that reached its goal ``s`` steps
+ago costs that agent about ``s + 2`` steps (it leaves, and comes back two steps later at the earliest), while the
+pusher may have a detour of a few steps. PIBT sees only distances and gives settled agents the lowest priority,
+so agents in transit push them whatever the price: on the POGEMA dev sets most of the shield's sum of costs above
+LaCAM's comes from such late pushes (docs/results.md, "Where the shield's SoC goes").
+
+`move_costs_with_push_prices` gives each agent its cost-to-go on a grid where entering cell ``x`` costs
+``1 + price[x]``, computed locally: a Dijkstra over the cells within ``radius`` steps of the agent, seeded at the
+ball's rim (and at the goal, if inside) with the true distance to the goal. Prices beyond the rim are left out, so
+the cost is exact for prices inside the ball when every cheapest way leaves it through the rim once; with no
+price inside an agent's ball its costs are its distances and it is skipped. Distance preferences built on it
+detour where a detour is cheaper than the push it avoids, and push where there is no cheaper way (the cost stays
+finite wherever the distance is).
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numba
+import numpy as np
+
+from railgun_env.distance import UNREACHABLE, DistanceStore, step_delta
+
+INF = np.inf
+
+
+@numba.njit(cache=True)
+def _local_move_costs(nbr, price, codes, rows, cells, here, agents, radius, out):
+    n_cells, n_actions = nbr.shape
+    local = np.full(n_cells, -1, np.int64)  # flat cell -> index in the agent's ball
+    ball = np.empty(n_cells, np.int64)
+    hop = np.empty(n_cells, np.int64)
+    rel = np.empty(n_cells, np.int64)  # distance to the goal minus the agent's
+    cost = np.empty(n_cells, np.float64)
+    done = np.empty(n_cells, np.bool_)
+    for i in agents:
+        start, row = cells[i], rows[i]
+        if here[i] >= UNREACHABLE:
+            continue
+        # the ball: breadth-first from the agent up to radius steps, with each cell's relative distance
+        size = 1
+        ball[0], hop[0], rel[0] = start, 0, 0
+        local[start] = 0
+        priced = price[start] > 0
+        head = 0
+        while head < size:
+            x = ball[head]
+            if hop[head] < radius:
+                for a in range(1, n_actions):
+                    y = nbr[x, a]
+                    if y >= 0 and local[y] < 0:
+                        local[y] = size
+                        ball[size], hop[size] = y, hop[head] + 1
+                        rel[size] = rel[head] + step_delta(codes, row, x, y)
+                        priced |= price[y] > 0
+                        size += 1
+            head += 1
+        if priced:
+            # reverse Dijkstra from the rim (cost: the distance from there) and the goal, inside the ball
+            heap = [(0.0, np.int64(0))]
+            heap.pop()
+            for k in range(size):
+                done[k] = False
+                cost[k] = INF
+                if hop[k] == radius or rel[k] == -here[i]:
+                    cost[k] = float(rel[k])
+                    heapq.heappush(heap, (cost[k], np.int64(k)))
+            while heap:
+                c, k = heapq.heappop(heap)
+                if done[k]:
+                    continue
+                done[k] = True
+                x = ball[k]
+                step = 1.0 + price[x]  # the cost of entering x from a neighbour
+                for a in range(1, n_actions):
+                    y = nbr[x, a]
+                    if y >= 0:
+                        j = local[y]
+                        if j >= 0 and not done[j] and c + step < cost[j]:
+                            cost[j] = c + step
+                            heapq.heappush(heap, (c + step, j))
+            for a in range(n_actions):
+                y = nbr[start, a]
+                if y >= 0:
+                    out[i, a] = here[i] + cost[local[y]] + (price[y] if a > 0 else 0.0)  # a move pays for its cell
+        for k in range(size):
+            local[ball[k]] = -1
+
+
+def move_costs_with_push_prices(store: DistanceStore, nbr: np.ndarray, price: np.ndarray, goal_cells: np.ndarray,
+                                cells: np.ndarray, agents: np.ndarray, radius: int) -> np.ndarray:
+    """``(N, 5)`` float: for each agent in ``agents`` (indices), the cost of each action followed by the cheapest
+    way to its goal, where entering cell ``x`` costs ``1 + price[x]`` (``price`` ``(H*W,)`` >= 0; a move pays for
+    the cell it enters, waiting pays nothing), prices counted within ``radius`` steps of the agent; inf where the
+    action is blocked (``nbr``: `neighbor_table`). Agents outside ``agents``, with no price in their ball, or with
+    an unreachable goal get their distances (`DistanceStore.neighbour_costs`). ``goal_cells`` and ``cells``: the
+    agents' flat goal and current cells; ``store``: the grid's distance store."""
+    price = np.ascontiguousarray(price, dtype=np.float64)
+    if price.shape != (len(nbr),) or (price < 0).any():
+        raise ValueError(f"price must be a non-negative ({len(nbr)},) array, got shape {price.shape}")
+    if int(radius) < 1:
+        raise ValueError(f"radius must be >= 1, got {radius}")
+    goal_cells = np.asarray(goal_cells, np.int64)
+    cells = np.asarray(cells, np.int64)
+    dist = store.neighbour_costs(goal_cells, cells)
+    out = np.where(nbr[cells] >= 0, np.where(dist >= UNREACHABLE, INF, dist.astype(np.float64)), INF)
+    rows = store.slots(goal_cells)
+    _local_move_costs(nbr, price, store.codes, rows, cells, dist[:, 0], np.asarray(agents, np.int64), int(radius), out)
+    return out
