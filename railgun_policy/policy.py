@@ -42,7 +42,7 @@ from .features import (
     transform_features,
     transform_logits,
 )
-from .planners.push_cost import move_costs_with_push_prices
+from .planners.push_cost import PushPrices
 from .planners.pibt import initial_priorities, neighbor_table, pibt_step, preferences_from_scores, update_priorities
 from .settings import SamplingConfig, ShieldConfig
 from .unet import UNet, UNetConfig, tiled_forward
@@ -412,7 +412,7 @@ class Episode:
         self.priorities: np.ndarray | None = None
         self.state: _ShieldState | None = None
         self.last_step: ShieldStep | None = None
-        self._settled_since: np.ndarray | None = None  # push_cost: the step each agent last reached its goal (-1 off it)
+        self._push_prices: PushPrices | None = None  # push_cost: the settled agents' clocks
 
     def act(self, state, logits: np.ndarray | None = None) -> np.ndarray:
         """Per-agent actions ``(N,)`` int64 (``logits`` ``(5, H, W)``: this state's, precomputed)."""
@@ -434,7 +434,11 @@ class Episode:
         # each agent's distance to its goal after each action (for the distance bias and the progress fallback)
         move_dist = _move_distances(s, nbr, positions, goals) if shield.distance_weight > 0 or patience > 0 else None
         if shield.push_cost > 0 and move_dist is not None:
-            move_dist = self._push_priced(s, nbr, positions, goals, move_dist, shield)
+            if self._push_prices is None:
+                self._push_prices = PushPrices(shield.push_cost, shield.push_radius)
+            clock = s.t if s.t is not None else (self.state.clock + 1 if self.state is not None else 0)
+            move_dist = self._push_prices.move_costs(s.distances, nbr, s.cells, s.goal_cells, clock, move_dist,
+                                                     active=s.active, new_episode=s.t == 0)
         log_bias = np.zeros_like(probs)
         if shield.distance_weight > 0:
             log_bias = distance_log_bias(move_dist, shield.distance_weight)
@@ -495,32 +499,6 @@ class Episode:
         _, actions = pibt_step(s.obstacles, positions, prefs, self.priorities, goals=goals, distances=s.distances,
                                swap=swap_mask, nbr=nbr, aside=aside_mask, active=s.active)
         return actions
-
-    def _push_priced(self, s: AgentState, nbr: np.ndarray, positions: np.ndarray, goals: np.ndarray,
-                     move_dist: np.ndarray, shield: ShieldConfig) -> np.ndarray:
-        """``push_cost``: the off-goal agents' move costs on a grid where a settled agent's cell costs ``push_cost *
-        (steps since it arrived + 2)`` more to enter, within ``push_radius`` steps (`move_costs_with_push_prices`);
-        ``move_dist`` elsewhere."""
-        w = s.obstacles.shape[1]
-        cells = positions[:, 0] * w + positions[:, 1]
-        clock = s.t if s.t is not None else (self.state.clock + 1 if self.state is not None else 0)
-        on_goal = (positions == goals).all(axis=1)
-        if s.active is not None:
-            on_goal &= np.asarray(s.active, dtype=bool)
-        since = self._settled_since
-        if since is None or len(since) != len(positions) or s.t == 0:
-            since = np.full(len(positions), -1, np.int64)
-        self._settled_since = since = np.where(on_goal, np.where(since >= 0, since, clock), -1)
-        movers = np.flatnonzero(~on_goal)
-        if not on_goal.any() or not len(movers):
-            return move_dist
-        price = np.zeros(len(nbr))
-        price[cells[on_goal]] = shield.push_cost * (clock - since[on_goal] + 2)
-        priced = move_costs_with_push_prices(s.distances, nbr, price, goals[:, 0] * w + goals[:, 1], cells, movers,
-                                             shield.push_radius)
-        move_dist = move_dist.copy()
-        move_dist[movers] = priced[movers]
-        return move_dist
 
     def _swap_allowed(self, t: int, positions: np.ndarray, goals: np.ndarray, pause: int) -> np.ndarray:
         """``(N,)`` bool: agents not paused from the swap rule; an agent whose last four cells were A, B, A, B

@@ -147,3 +147,49 @@ def test_transit_agent_detours_where_the_push_costs_more():
         trajectory = _trajectory(push_cost=push_cost, steps=2)
         assert [tuple(p[0]) for p in trajectory] == [(2, 1), (2, 2)]
         assert tuple(trajectory[1][1]) != (2, 2)
+
+
+def test_pibt_with_push_prices_detours_too():
+    # the same ring under PIBT's distance orders: priced (push_cost 3) P goes around, unpriced it pushes Q at step 2
+    from railgun_policy.planners.pibt import PIBTPolicy
+
+    for push_cost, p_path in ((3.0, [(1, 0), (0, 0), (0, 1), (0, 2)]), (0.0, [(2, 1), (2, 2)])):
+        policy = PIBTPolicy(seed=0, aside=True, push_cost=push_cost)
+        positions = np.array([[2, 0], [2, 2]])
+        for t, expected in enumerate(p_path):
+            positions = positions + MOVES[policy.act((RING, positions, GOALS))]
+            assert tuple(positions[0]) == expected
+        assert (tuple(positions[1]) == (2, 2)) == (push_cost > 0)
+
+
+def test_settled_clock_restarts_when_an_agent_leaves_its_goal():
+    from railgun_policy.planners.push_cost import PushPrices
+
+    obstacles = np.zeros((1, 5), dtype=bool)
+    store, nbr = DistanceStore(obstacles), neighbor_table(obstacles)
+    goals = np.array([4, 2])  # agent 0 heading right, agent 1 settled on cell 2
+    prices = PushPrices(push_cost=1.0, radius=8)
+
+    def stay_cost(cells, clock):
+        base = store.neighbour_costs(goals, np.asarray(cells)).astype(np.float64)
+        return prices.move_costs(store, nbr, np.asarray(cells), goals, clock, base)[0, 0]
+
+    # agent 1 on its goal since step 0: at step t its cell costs t + 2 more, so agent 0's cost-to-go from 0 is 4 + t + 2
+    assert stay_cost([0, 2], clock=0) == 6.0
+    assert stay_cost([0, 2], clock=5) == 11.0
+    assert stay_cost([0, 3], clock=6) == 4.0  # pushed off: no price
+    assert stay_cost([0, 2], clock=7) == 6.0  # back at step 7: its clock starts again
+    with pytest.raises(ValueError, match="push_cost"):
+        PushPrices(push_cost=0.0, radius=8)
+
+
+def test_pibt_priced_algorithm():
+    from railgun_env import make_instance
+    from railgun_policy.evaluation.algorithms import AlgoConfig, AlgorithmError, run_classical
+
+    inst = make_instance("maze", num_agents=12, seed=2, height=12, width=12)
+    with pytest.raises(AlgorithmError, match="push-cost"):
+        run_classical(inst, "pibt-priced", "mapf", AlgoConfig())
+    rec = run_classical(inst, "pibt-priced", "mapf", AlgoConfig(shield=ShieldConfig(push_cost=0.5)))
+    assert rec["algorithm"] == "pibt-priced" and rec["a_collisions"] == 0 and rec["o_collisions"] == 0
+    assert AlgoConfig(shield=ShieldConfig(push_cost=0.5)).run_settings("pibt-priced", "mapf")["push_cost"] == 0.5

@@ -14,6 +14,9 @@ Algorithms (`ALGORITHMS`):
 - ``pibt``: PIBT with distance preferences, step-wise (`PIBTPolicy`), in both modes.
 - ``pibt-aside``: the same with the shield's step-aside rule (pushed agents step off their pusher's way), to
   tell what the rule gives from what the learned preferences give.
+- ``pibt-priced``: ``pibt-aside`` whose move orders come from the shield's push prices (``push_cost``,
+  ``push_radius`` of the shield settings; `railgun_policy.planners.push_cost`) instead of distances: the shield's
+  routing without the U-Net, to tell what the prices give from what the policy gives. MAPF; needs push_cost > 0.
 - ``lacam``: LaCAM* planned once within ``lacam_time`` seconds, its paths replayed in the simulator (a
   solution longer than ``max_episode_steps`` is truncated there, as POGEMA scores it; no solution found:
   the agents wait). MAPF only: for lifelong MAPF it is not applicable and skipped.
@@ -54,7 +57,7 @@ from railgun_env import Instance, Simulator
 from ..policy import PRECISIONS, SYMMETRY_ENSEMBLES, resolve_precision
 from ..settings import LifelongLaCAMConfig, SamplingConfig, ShieldConfig, WindowLNSConfig, check_choices, setting
 
-ALGORITHMS = ("railgun-shield", "railgun", "pibt", "pibt-aside", "lacam", "railgun-lacam", "lacam-lifelong", "pibt-lns",
+ALGORITHMS = ("railgun-shield", "railgun", "pibt", "pibt-aside", "pibt-priced", "lacam", "railgun-lacam", "lacam-lifelong", "pibt-lns",
               "railgun-lns", "greedy", "ppo-decentralized")
 LEARNED = ("railgun-shield", "railgun")
 """Step-wise learned policies: episodes batched in lock-step (`run_learned`)."""
@@ -159,6 +162,8 @@ class AlgoConfig:
                 out["symmetries"] = self.symmetries
             if shield is not None:
                 out.update(dataclasses.asdict(shield))
+        if algorithm == "pibt-priced":
+            out.update(push_cost=self.shield.push_cost, push_radius=self.shield.push_radius)
         if algorithm in MAPF_ONLY:
             out["lacam_time"] = self.lacam_time
         if algorithm == "lacam-lifelong":
@@ -286,14 +291,18 @@ def run_lacam(instance: Instance, mode: str, time_limit: float, seed: int = 0, p
 
 def run_classical(instance: Instance, algorithm: str, mode: str, config: AlgoConfig,
                   on_paths: PathsHook | None = None) -> dict:
-    """One episode of ``pibt``, ``pibt-aside``, ``greedy``, ``lacam``, ``lacam-lifelong``, ``pibt-lns`` or
+    """One episode of ``pibt``, ``pibt-aside``, ``pibt-priced``, ``greedy``, ``lacam``, ``lacam-lifelong``, ``pibt-lns`` or
     ``ppo-decentralized``."""
     if algorithm == "lacam":
         return run_lacam(instance, mode, config.lacam_time, config.seed, on_paths=on_paths)
-    if algorithm in ("pibt", "pibt-aside"):
+    if algorithm in ("pibt", "pibt-aside", "pibt-priced"):
         from ..planners.pibt import PIBTPolicy
 
-        policy = PIBTPolicy(config.seed, aside=algorithm == "pibt-aside")
+        priced = algorithm == "pibt-priced"
+        if priced and config.shield.push_cost <= 0:
+            raise AlgorithmError("pibt-priced needs push prices: pass --push-cost > 0")
+        policy = PIBTPolicy(config.seed, aside=algorithm != "pibt", push_cost=config.shield.push_cost if priced else 0.0,
+                            push_radius=config.shield.push_radius)
         return run_stepwise(instance, policy, algorithm, mode, config.seed, on_paths)
     if algorithm == "lacam-lifelong":
         from ..planners.lifelong import LifelongLaCAM

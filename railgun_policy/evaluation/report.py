@@ -52,7 +52,7 @@ FEW_INSTANCES = 30
 """A score resting on fewer joined instances than this gets a warning in the summary."""
 
 OWN_COLORS = {
-    "railgun-shield": "#d62728", "railgun": "#ff7f0e", "pibt": "#1f77b4", "pibt-aside": "#17becf",
+    "railgun-shield": "#d62728", "railgun": "#ff7f0e", "pibt": "#1f77b4", "pibt-aside": "#17becf", "pibt-priced": "#0b6e79",
     "lacam": "#2ca02c", "greedy": "#7f7f7f", "ppo-decentralized": "#bcbd22",
 }
 PUBLISHED_COLORS = {

@@ -24,6 +24,8 @@ from railgun_env.baselines import as_agent_state
 from railgun_env.distance import UNREACHABLE, DistanceStore, closer, distance_store, pack_codes
 from railgun_env.grid import MOVES, NUM_ACTIONS
 
+from .push_cost import PushPrices
+
 NO_CELL = -1
 
 
@@ -590,14 +592,18 @@ class PIBTPolicy:
     step (lifelong runs hand out new ones). Preferences: ascending cost-to-go (the grid's
     `railgun_env.distance.DistanceStore`), seeded random tie-break, and lacam3's swap rule unless
     ``swap=False``; ``aside=True`` lets pushed agents step aside (see `pibt_step`; off by default: the
-    baseline is plain PIBT). Priorities persist across steps; `reset` (or a simulator at ``t == 0``) starts
-    a new episode. The joint action is collision-free. Memory and work per step are O(N + H*W).
+    baseline is plain PIBT). ``push_cost`` > 0 orders the moves by the shield's push prices instead of distances
+    (`push_cost.PushPrices`, ``push_radius``; the ``pibt-priced`` ablation). Priorities persist across steps;
+    `reset` (or a simulator at ``t == 0``) starts a new episode. The joint action is collision-free. Memory and
+    work per step are O(N + H*W).
     """
 
-    def __init__(self, seed: int = 0, swap: bool = True, aside: bool = False) -> None:
+    def __init__(self, seed: int = 0, swap: bool = True, aside: bool = False, push_cost: float = 0.0,
+                 push_radius: int = 16) -> None:
         self.seed = seed
         self.swap = swap
         self.aside = aside
+        self.push_cost, self.push_radius = float(push_cost), int(push_radius)
         self._obstacles: np.ndarray | None = None
         self.reset()
 
@@ -607,6 +613,8 @@ class PIBTPolicy:
             self.seed = seed
         self.rng = np.random.default_rng(self.seed)
         self.priorities: np.ndarray | None = None
+        self._push = PushPrices(self.push_cost, self.push_radius) if self.push_cost > 0 else None
+        self._clock = 0
 
     def continue_from(self, priorities: np.ndarray, goal_cells: np.ndarray) -> None:
         """Go on with an episode whose agents have PIBT ``priorities`` ``(N,)`` and flat ``goal_cells`` ``(N,)``
@@ -638,7 +646,8 @@ class PIBTPolicy:
         cur = np.asarray(cells, dtype=np.int32)
         on_map = _agent_mask(True if active is None else active, n, "active")
         live = slice(None) if on_map.all() else np.flatnonzero(on_map)
-        if new_episode or self.priorities is None or len(self.priorities) != n:
+        fresh = new_episode or self.priorities is None or len(self.priorities) != n
+        if fresh:
             costs = store.neighbour_costs(goal_cell, cur)
             self.priorities = initial_priorities(costs[:, 0], self.rng)
             self._last_goals = goal_cell.copy()
@@ -650,12 +659,20 @@ class PIBTPolicy:
             self.priorities = np.where(on_map, update_priorities(self.priorities, reached), self.priorities)
             self._last_goals = np.where(on_map, goal_cell, self._last_goals)
         k = len(costs)
+        self._clock = 0 if fresh else self._clock + 1
         if preferences is not None:
             prefs = _check_prefs(preferences, n)
         else:
+            tie = self.rng.random((k, 5))
+            if self._push is not None:  # priced costs (not integers): the tie-break stays below their steps
+                full = store.neighbour_costs(goal_cell, cur)
+                base = np.where(full >= UNREACHABLE, np.inf, full.astype(np.float64))
+                costs = self._push.move_costs(store, self._graph.nbr, cur, goal_cell, self._clock, base,
+                                              active=on_map, new_episode=fresh)[live]
+                tie = tie * 1e-3
             prefs = np.tile(np.arange(5, dtype=np.int64), (n, 1))  # removed agents' rows are never read
             live_prefs = np.empty((k, 5), dtype=np.int64)
-            distance_preferences_kernel(cur[live], self._graph.nbr, costs, self.rng.random((k, 5)), live_prefs)
+            distance_preferences_kernel(cur[live], self._graph.nbr, costs, tie, live_prefs)
             prefs[live] = live_prefs
         rows = np.zeros(n, dtype=np.int64)
         rows[live] = store.slots(goal_cell[live])  # may grow the pool: read ``codes`` afterwards

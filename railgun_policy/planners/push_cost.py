@@ -110,3 +110,40 @@ def move_costs_with_push_prices(store: DistanceStore, nbr: np.ndarray, price: np
     rows = store.slots(goal_cells)
     _local_move_costs(nbr, price, store.codes, rows, cells, dist[:, 0], np.asarray(agents, np.int64), int(radius), out)
     return out
+
+
+class PushPrices:
+    """One episode's push prices: the step each agent last reached its goal, and the priced move costs.
+
+    ``move_costs(store, nbr, cells, goal_cells, clock, base, active=None, new_episode=False)`` returns ``base``
+    ``(N, 5)`` (the agents' distances after each action, inf where blocked) with the rows of the agents off their
+    goal replaced by `move_costs_with_push_prices`, where an agent that has stood on its goal since step ``s``
+    prices its cell at ``push_cost * (clock - s + 2)``: pushing it now costs it about that many steps. Agents off
+    the map (``active`` False) are neither priced nor re-costed. ``clock``: the episode's step.
+    """
+
+    def __init__(self, push_cost: float, radius: int) -> None:
+        if push_cost <= 0 or int(radius) < 1:
+            raise ValueError(f"push prices need push_cost > 0 and radius >= 1, got {push_cost} and {radius}")
+        self.push_cost, self.radius = float(push_cost), int(radius)
+        self.since: np.ndarray | None = None
+
+    def move_costs(self, store: DistanceStore, nbr: np.ndarray, cells: np.ndarray, goal_cells: np.ndarray,
+                   clock: int, base: np.ndarray, active: np.ndarray | None = None,
+                   new_episode: bool = False) -> np.ndarray:
+        on_goal = np.asarray(cells) == np.asarray(goal_cells)
+        if active is not None:
+            on_goal &= np.asarray(active, dtype=bool)
+        since = self.since
+        if new_episode or since is None or len(since) != len(on_goal):
+            since = np.full(len(on_goal), -1, np.int64)
+        self.since = since = np.where(on_goal, np.where(since >= 0, since, clock), -1)
+        movers = np.flatnonzero(~on_goal if active is None else ~on_goal & np.asarray(active, dtype=bool))
+        if not on_goal.any() or not len(movers):
+            return base
+        price = np.zeros(len(nbr))
+        price[np.asarray(cells)[on_goal]] = self.push_cost * (clock - since[on_goal] + 2)
+        priced = move_costs_with_push_prices(store, nbr, price, goal_cells, cells, movers, self.radius)
+        out = np.array(base, dtype=np.float64, copy=True)
+        out[movers] = priced[movers]
+        return out
