@@ -95,9 +95,23 @@ def test_zero_prices_give_distances_and_large_radius_gives_dijkstra():
             brute = _dijkstra_move_costs(obstacles, price, int(goals[i]), int(cells[i]))
             if radius == 40:  # the ball holds the whole map: exact
                 assert np.array_equal(priced[i], brute), i
-            else:  # prices beyond the ball are left out: between the distances and the exact priced cost
+            else:  # prices beyond the ball left out, the rim's surcharged: at least the distances, finite with them
                 ok = np.isfinite(brute)
-                assert (priced[i][ok] <= brute[ok] + 1e-9).all() and (priced[i][ok] >= plain[i][ok] - 1e-9).all()
+                assert (priced[i][ok] >= plain[i][ok] - 1e-9).all() and np.isfinite(priced[i][ok]).all()
+                assert np.array_equal(np.isfinite(priced[i]), ok)
+
+
+def test_no_way_around_a_price_by_walking_out_of_sight():
+    # . . . . # # # #   the agent A at the mouth of a dead-end corridor, the goal G at its end behind a settled
+    # . . . . A S . G   agent S priced 50; the rim of a radius-3 ball lies in the open area, whose cells'
+    # . . . . # # # #   shortest ways all come back through S: pushing stays the cheapest move
+    obstacles = np.zeros((3, 8), dtype=bool)
+    obstacles[[0, 2], 4:] = True
+    price = np.zeros(obstacles.size)
+    price[1 * 8 + 5] = 50.0
+    costs = _costs(obstacles, price, [1 * 8 + 7], [1 * 8 + 4], radius=3)[0]
+    # wait: 3 + 50 (the way through S); right: into S, 2 to go plus its price; left: 1 + 3 + 50 and more
+    assert costs[0] == 53.0 and costs[4] == 52.0 and costs[3] > costs[0]
 
 
 def test_bad_prices_and_radius_are_refused():

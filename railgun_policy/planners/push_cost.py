@@ -8,9 +8,11 @@ LaCAM's comes from such late pushes (docs/results.md, "Where the shield's SoC go
 
 `move_costs_with_push_prices` gives each agent its cost-to-go on a grid where entering cell ``x`` costs
 ``1 + price[x]``, computed locally: a Dijkstra over the cells within ``radius`` steps of the agent, seeded at the
-ball's rim (and at the goal, if inside) with the true distance to the goal. Prices beyond the rim are left out, so
-the cost is exact for prices inside the ball when every cheapest way leaves it through the rim once; with no
-price inside an agent's ball its costs are its distances and it is skipped. Distance preferences built on it
+goal, if inside, with 0 and at the ball's rim with the distance to the goal plus the prices of the ball's priced
+cells nearer the goal than that rim cell (its shortest way on may pass them; a rim cell nearer the goal than all
+of them cannot, so its seed is exact). Without that surcharge an agent facing a price with no way around it would
+walk out to the rim, the price out of sight. Prices beyond the rim are left out; with no price inside an agent's
+ball its costs are its distances and it is skipped. Distance preferences built on it
 detour where a detour is cheaper than the push it avoids, and push where there is no cheaper way (the cost stays
 finite wherever the distance is).
 """
@@ -36,6 +38,8 @@ def _local_move_costs(nbr, price, codes, rows, cells, here, agents, radius, out)
     rel = np.empty(n_cells, np.int64)  # distance to the goal minus the agent's
     cost = np.empty(n_cells, np.float64)
     done = np.empty(n_cells, np.bool_)
+    priced_rel = np.empty(n_cells, np.int64)
+    priced_k = np.empty(n_cells, np.int64)
     for i in agents:
         start, row = cells[i], rows[i]
         if here[i] >= UNREACHABLE:
@@ -59,14 +63,32 @@ def _local_move_costs(nbr, price, codes, rows, cells, here, agents, radius, out)
                         size += 1
             head += 1
         if priced:
-            # reverse Dijkstra from the rim (cost: the distance from there) and the goal, inside the ball
+            # the ball's priced cells by distance to the goal, with the running sum of their prices
+            n_priced = 0
+            for k in range(size):
+                if price[ball[k]] > 0:
+                    priced_k[n_priced] = k
+                    priced_rel[n_priced] = rel[k]
+                    n_priced += 1
+            order = np.argsort(priced_rel[:n_priced])
+            sorted_rel = priced_rel[:n_priced][order]
+            running = np.zeros(n_priced + 1)
+            for m in range(n_priced):
+                running[m + 1] = running[m] + price[ball[priced_k[order[m]]]]
+            # reverse Dijkstra from the goal (if inside) and the rim, inside the ball. A rim cell's cost is its
+            # distance to the goal, plus the prices of the ball's priced cells nearer the goal than it: its
+            # shortest way on may pass them (a rim cell nearer than all of them cannot), so walking out to the
+            # rim is no way around a price
             heap = [(0.0, np.int64(0))]
             heap.pop()
             for k in range(size):
                 done[k] = False
                 cost[k] = INF
-                if hop[k] == radius or rel[k] == -here[i]:
+                if rel[k] == -here[i]:
                     cost[k] = float(rel[k])
+                elif hop[k] == radius:
+                    cost[k] = float(rel[k]) + running[np.searchsorted(sorted_rel, rel[k])]
+                if cost[k] < INF:
                     heapq.heappush(heap, (cost[k], np.int64(k)))
             while heap:
                 c, k = heapq.heappop(heap)
