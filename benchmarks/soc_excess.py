@@ -74,6 +74,7 @@ def main() -> None:
     ap.add_argument("--weights", default=None, help="policy checkpoint (default: the shipped weights)")
     ap.add_argument("--lacam-time", type=float, default=1.0, help="LaCAM* time limit per instance, s")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--push-cost", type=float, default=None, help="the shield's push_cost (default: its default)")
     ap.add_argument("--precision", default="fp32")
     args = ap.parse_args()
     if not args.suite.exists():
@@ -84,7 +85,7 @@ def main() -> None:
         raise SystemExit(f"none of the sets {sorted(wanted)} in {args.suite}")
     instances = load_suite(files, limit_per_cell=args.per_cell or None)
     policy = load_policy(args.weights, precision=args.precision)
-    shield = ShieldConfig()
+    shield = ShieldConfig() if args.push_cost is None else ShieldConfig(push_cost=args.push_cost)
     cells: dict[tuple[str, int], dict] = defaultdict(lambda: defaultdict(float))
     t0 = time.perf_counter()
     for inst in instances:
@@ -111,7 +112,7 @@ def main() -> None:
         row["lacam_after"] += (lacam_cost - lacam_first).sum()
         for key in ("leaves", "pushes", "off_goal_steps", "fallback_steps"):
             row[key] += ep[key]
-    print(f"{len(instances)} instances in {time.perf_counter() - t0:.0f} s; shield defaults, seed {args.seed}, "
+    print(f"{len(instances)} instances in {time.perf_counter() - t0:.0f} s; shield {shield}, seed {args.seed}, "
           f"LaCAM* {args.lacam_time:g} s\n")
     print("| set | agents | both solved / run | SoC / LaCAM | excess per agent: to first arrival | after it "
           "(LaCAM's) | goal leaves per agent | pushes / leaves | fallback share of off-goal agent-steps |")
