@@ -97,6 +97,9 @@ def test_stored_settings_are_the_configs_fields():
     assert shielded == {"algo_seed": 3, "checkpoint": "shipped", "precision": resolve_precision("auto"),
                         "action_mode": "sample", "temperature": 0.3, "patience": 5, "distance_weight": 2.0, "swap": True, "swap_pause": 2,
                         "step_aside": True, "rule_switch": 16, "fallback_hold": 16, "switch_fallback": True}
+    # push prices are stored only when on (folders from before them stay comparable)
+    priced = AlgoConfig(shield=ShieldConfig(push_cost=0.5)).run_settings("railgun-shield")
+    assert (priced["push_cost"], priced["push_radius"]) == (0.5, 16)
     # unshielded: the paper's sampling and no shield settings
     assert config.run_settings("railgun") == {"algo_seed": 3, "checkpoint": "shipped",
                                               "precision": resolve_precision("auto"), "action_mode": "sample", "temperature": 1.0}

@@ -162,6 +162,8 @@ class AlgoConfig:
                 out["symmetries"] = self.symmetries
             if shield is not None:
                 out.update(dataclasses.asdict(shield))
+                if shield.push_cost == 0:  # off: not stored, so folders from before push prices stay comparable
+                    del out["push_cost"], out["push_radius"]
         if algorithm == "pibt-priced":
             out.update(push_cost=self.shield.push_cost, push_radius=self.shield.push_radius)
         if algorithm in MAPF_ONLY:
