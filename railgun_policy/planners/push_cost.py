@@ -161,13 +161,15 @@ def _local_move_costs(nbr, price, codes, rows, cells, here, agents, radius, widt
 
 
 def move_costs_with_push_prices(store: DistanceStore, nbr: np.ndarray, price: np.ndarray, goal_cells: np.ndarray,
-                                cells: np.ndarray, agents: np.ndarray, radius: int) -> np.ndarray:
+                                cells: np.ndarray, agents: np.ndarray, radius: int,
+                                base: np.ndarray | None = None) -> np.ndarray:
     """``(N, 5)`` float: for each agent in ``agents`` (indices), the cost of each action followed by the cheapest
     way to its goal, where entering cell ``x`` costs ``1 + price[x]`` (``price`` ``(H*W,)`` >= 0; a move pays for
     the cell it enters, waiting pays nothing), prices counted within ``radius`` steps of the agent; inf where the
     action is blocked (``nbr``: `neighbor_table`). Agents outside ``agents``, with no price in their ball, or with
     an unreachable goal get their distances (`DistanceStore.neighbour_costs`). ``goal_cells`` and ``cells``: the
-    agents' flat goal and current cells; ``store``: the grid's distance store."""
+    agents' flat goal and current cells; ``store``: the grid's distance store; ``base``: those distances ``(N, 5)``
+    float (inf where blocked or unreachable), when the caller has them already."""
     price = np.ascontiguousarray(price, dtype=np.float64)
     if price.shape != (len(nbr),) or (price < 0).any():
         raise ValueError(f"price must be a non-negative ({len(nbr)},) array, got shape {price.shape}")
@@ -175,10 +177,12 @@ def move_costs_with_push_prices(store: DistanceStore, nbr: np.ndarray, price: np
         raise ValueError(f"radius must be >= 1, got {radius}")
     goal_cells = np.asarray(goal_cells, np.int64)
     cells = np.asarray(cells, np.int64)
-    dist = store.neighbour_costs(goal_cells, cells)
-    out = np.where(nbr[cells] >= 0, np.where(dist >= UNREACHABLE, INF, dist.astype(np.float64)), INF)
+    if base is None:
+        dist = store.neighbour_costs(goal_cells, cells)
+        base = np.where(nbr[cells] >= 0, np.where(dist >= UNREACHABLE, INF, dist.astype(np.float64)), INF)
+    out = np.array(base, dtype=np.float64, copy=True)
     rows = store.slots(goal_cells)
-    _local_move_costs(nbr, price, store.codes, rows, cells, dist[:, 0], np.asarray(agents, np.int64), int(radius),
+    _local_move_costs(nbr, price, store.codes, rows, cells, out[:, 0].copy(), np.asarray(agents, np.int64), int(radius),
                       store.width, out)
     return out
 
@@ -214,7 +218,4 @@ class PushPrices:
             return base
         price = np.zeros(len(nbr))
         price[np.asarray(cells)[on_goal]] = self.push_cost * (clock - since[on_goal] + 2)
-        priced = move_costs_with_push_prices(store, nbr, price, goal_cells, cells, movers, self.radius)
-        out = np.array(base, dtype=np.float64, copy=True)
-        out[movers] = priced[movers]
-        return out
+        return move_costs_with_push_prices(store, nbr, price, goal_cells, cells, movers, self.radius, base=base)
