@@ -6,7 +6,7 @@ The U-Net's cost depends on the map size only; the shield's and the features' gr
 one step of the episode (the shield keeps per-episode state: priorities, progress, the agents' distance fields).
 The last two columns time the shield on a state where about half of the agents sit on their goals, without push
 prices (``push_cost=0``) and with the given ``--push-cost`` (the priced local cost-to-go runs for every agent
-with a settled agent within ``push_radius`` steps).
+with a settled agent next to it, or nearer its goal than itself, within ``push_radius`` steps).
 """
 
 from __future__ import annotations

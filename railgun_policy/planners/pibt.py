@@ -24,7 +24,7 @@ from railgun_env.baselines import as_agent_state
 from railgun_env.distance import UNREACHABLE, DistanceStore, closer, distance_store, pack_codes
 from railgun_env.grid import MOVES, NUM_ACTIONS
 
-from .push_cost import PushPrices
+from .push_cost import PushPrices, distance_move_costs
 
 NO_CELL = -1
 
@@ -665,8 +665,7 @@ class PIBTPolicy:
         else:
             tie = self.rng.random((k, 5))
             if self._push is not None:  # priced costs (not integers): the tie-break stays below their steps
-                full = store.neighbour_costs(goal_cell, cur)
-                base = np.where(full >= UNREACHABLE, np.inf, full.astype(np.float64))
+                base = distance_move_costs(store, self._graph.nbr, goal_cell, cur)
                 costs = self._push.move_costs(store, self._graph.nbr, cur, goal_cell, self._clock, base,
                                               active=on_map, new_episode=fresh)[live]
                 tie = tie * 1e-3

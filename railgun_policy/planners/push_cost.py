@@ -12,9 +12,9 @@ goal, if inside, with 0 and at the ball's rim with the distance to the goal plus
 cells nearer the goal than that rim cell (its shortest way on may pass them; a rim cell nearer the goal than all
 of them cannot, so its seed is exact). Without that surcharge an agent facing a price with no way around it would
 walk out to the rim, the price out of sight. Prices beyond the rim are left out. An agent with no priced cell
-in its ball that is next to it or nearer its goal than itself gets its distances (exact then) and is skipped. Distance preferences built on it
-detour where a detour is cheaper than the push it avoids, and push where there is no cheaper way (the cost stays
-finite wherever the distance is).
+in its ball that is next to it or nearer its goal than itself gets its distances (exact then) and is skipped.
+Distance preferences built on it detour where a detour is cheaper than the push it avoids, and push where there
+is no cheaper way (the cost stays finite wherever the distance is).
 """
 
 from __future__ import annotations
@@ -160,6 +160,13 @@ def _local_move_costs(nbr, price, codes, rows, cells, here, agents, radius, widt
             _agent_move_costs(nbr, price, codes, rows[i], cells[i], here[i], radius, width, out[i])
 
 
+def distance_move_costs(store: DistanceStore, nbr: np.ndarray, goal_cells: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """``(N, 5)`` float: each agent's distance to its goal after each action (`DistanceStore.neighbour_costs`), inf
+    where the action is blocked or the goal unreachable: the unpriced costs."""
+    dist = store.neighbour_costs(goal_cells, cells)
+    return np.where(nbr[cells] >= 0, np.where(dist >= UNREACHABLE, INF, dist.astype(np.float64)), INF)
+
+
 def move_costs_with_push_prices(store: DistanceStore, nbr: np.ndarray, price: np.ndarray, goal_cells: np.ndarray,
                                 cells: np.ndarray, agents: np.ndarray, radius: int,
                                 base: np.ndarray | None = None) -> np.ndarray:
@@ -168,8 +175,8 @@ def move_costs_with_push_prices(store: DistanceStore, nbr: np.ndarray, price: np
     the cell it enters, waiting pays nothing), prices counted within ``radius`` steps of the agent; inf where the
     action is blocked (``nbr``: `neighbor_table`). Agents outside ``agents``, with no price in their ball, or with
     an unreachable goal get their distances (`DistanceStore.neighbour_costs`). ``goal_cells`` and ``cells``: the
-    agents' flat goal and current cells; ``store``: the grid's distance store; ``base``: those distances ``(N, 5)``
-    float (inf where blocked or unreachable), when the caller has them already."""
+    agents' flat goal and current cells; ``store``: the grid's distance store; ``base``: those distances
+    (`distance_move_costs`), when the caller has them already."""
     price = np.ascontiguousarray(price, dtype=np.float64)
     if price.shape != (len(nbr),) or (price < 0).any():
         raise ValueError(f"price must be a non-negative ({len(nbr)},) array, got shape {price.shape}")
@@ -178,8 +185,7 @@ def move_costs_with_push_prices(store: DistanceStore, nbr: np.ndarray, price: np
     goal_cells = np.asarray(goal_cells, np.int64)
     cells = np.asarray(cells, np.int64)
     if base is None:
-        dist = store.neighbour_costs(goal_cells, cells)
-        base = np.where(nbr[cells] >= 0, np.where(dist >= UNREACHABLE, INF, dist.astype(np.float64)), INF)
+        base = distance_move_costs(store, nbr, goal_cells, cells)
     out = np.array(base, dtype=np.float64, copy=True)
     rows = store.slots(goal_cells)
     _local_move_costs(nbr, price, store.codes, rows, cells, out[:, 0].copy(), np.asarray(agents, np.int64), int(radius),
