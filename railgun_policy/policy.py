@@ -43,7 +43,14 @@ from .features import (
     transform_logits,
 )
 from .planners.push_cost import PushPrices
-from .planners.pibt import initial_priorities, neighbor_table, pibt_step, preferences_from_scores, update_priorities
+from .planners.pibt import (
+    distance_preferences_kernel,
+    initial_priorities,
+    neighbor_table,
+    pibt_step,
+    preferences_from_scores,
+    update_priorities,
+)
 from .settings import SamplingConfig, ShieldConfig
 from .unet import UNet, UNetConfig, tiled_forward
 
@@ -357,7 +364,8 @@ class ShieldStep:
 class _ShieldState:
     """The shield's per-episode counters: each agent's goal at the last step, best distance to it and steps
     since that low (``patience``), the step until which it keeps distance preferences (``fallback_hold``),
-    the agents' last four positions and the step each agent may use the swap rule again (``swap_pause``)."""
+    the team's steps without a new low and whether it is handed to pibt-aside (``team_patience``), the agents'
+    last four positions and the step each agent may use the swap rule again (``swap_pause``)."""
 
     goals: np.ndarray
     best: np.ndarray
@@ -365,6 +373,9 @@ class _ShieldState:
     no_swap_until: np.ndarray
     hold_until: np.ndarray
     clock: int  # this episode's step: the state's clock, or the calls so far for states without one
+    arrived: np.ndarray  # whether each agent has stood on its current goal (``team_patience``)
+    team_idle: int = 0  # steps since any agent's distance reached a new low
+    handed_off: bool = False  # the team plans as pibt-aside until a first arrival
     history: list = field(default_factory=list)
     history_t: int = -1
 
@@ -432,7 +443,9 @@ class Episode:
         nbr = policy._neighbor_table(s.obstacles)
         patience = shield.patience
         # each agent's distance to its goal after each action (for the distance bias and the progress fallback)
-        move_dist = _move_distances(s, nbr, positions, goals) if shield.distance_weight > 0 or patience > 0 else None
+        needs_distances = shield.distance_weight > 0 or patience > 0 or shield.team_patience > 0
+        move_dist = _move_distances(s, nbr, positions, goals) if needs_distances else None
+        plain_move_dist = move_dist
         if shield.push_cost > 0 and move_dist is not None:
             if self._push_prices is None:
                 self._push_prices = PushPrices(shield.push_cost, shield.push_radius)
@@ -452,12 +465,21 @@ class Episode:
             self.state = _ShieldState(goals=goals.copy(), best=dist_now.copy(), stall=np.zeros(len(goals), np.int64),
                                       no_swap_until=np.full(len(goals), -1, np.int64),
                                       hold_until=np.full(len(goals), -1, np.int64),
-                                      clock=s.t if s.t is not None else 0)
+                                      clock=s.t if s.t is not None else 0, arrived=dist_now == 0)
         else:
             # an agent reached its goal if it stands on it, or (lifelong) if it was handed a new one
             st = self.state
-            reached = (positions == goals).all(axis=1) | (goals != st.goals).any(axis=1)
+            new_goal = (goals != st.goals).any(axis=1)
+            reached = (positions == goals).all(axis=1) | new_goal
             self.priorities = update_priorities(self.priorities, reached)
+            st.team_idle = 0 if (new_goal | (dist_now < st.best)).any() else st.team_idle + 1
+            # a first arrival: on the goal for the first time, or (lifelong) the goal reached and replaced
+            arrived_before = st.arrived & ~new_goal
+            first_arrival = new_goal | ((dist_now == 0) & ~arrived_before)
+            st.arrived = arrived_before | (dist_now == 0)
+            if first_arrival.any() and st.handed_off:
+                st.handed_off = False
+                st.history.clear()  # (the swap pause's history has a gap)
             better = reached | (dist_now < st.best)
             st.best = np.where(better, dist_now, st.best)
             st.stall = np.where(better | (dist_now == 0), 0, st.stall + 1)
@@ -465,6 +487,18 @@ class Episode:
             st.goals = goals.copy()
             st.clock = s.t if s.t is not None else st.clock + 1  # states without a clock count one step per call
         st = self.state
+        if shield.team_patience > 0 and (st.handed_off or st.team_idle >= shield.team_patience):
+            # the team made no progress for team_patience steps: it plans as pibt-aside until an agent first
+            # reaches its current goal (the per-agent rules above have had their turn)
+            st.handed_off = True
+            self.last_step.on_fallback = np.ones(len(positions), dtype=bool)
+            tie = rng.random(plain_move_dist.shape)
+            prefs = np.empty(plain_move_dist.shape, dtype=np.int64)
+            distance_preferences_kernel(s.cells.astype(np.int32), nbr, plain_move_dist, tie, prefs)
+            all_agents = np.ones(len(positions), dtype=bool)
+            _, actions = pibt_step(s.obstacles, positions, prefs, self.priorities, goals=goals, distances=s.distances,
+                                   swap=all_agents, nbr=nbr, aside=all_agents, active=s.active)
+            return actions
         # the rule switch's other period: stalls rule_switch..2 rule_switch - 1, 3 rule_switch.., ...
         other_period = (st.stall // shield.rule_switch) % 2 == 1 if shield.rule_switch > 0 else None
         if patience > 0:

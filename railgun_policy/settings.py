@@ -90,6 +90,10 @@ class ShieldConfig:
     push_radius: int = setting(16,
         "push_cost counts the settled agents within this many steps of an agent (its detours are planned in that "
         "ball, beyond it by distance)")
+    team_patience: int = setting(0,
+        "steps without a new low of any agent's distance to its goal after which the whole team plans as "
+        "pibt-aside (PIBT's distance orders with the swap and step-aside rules; no policy, push prices or rule "
+        "switch) until an agent first reaches its current goal; 0: off")
 
     def __post_init__(self) -> None:
         _check_int(self, "patience", minimum=0)
@@ -102,6 +106,7 @@ class ShieldConfig:
         _check_bool(self, "switch_fallback")
         _check_float(self, "push_cost", minimum=0.0)
         _check_int(self, "push_radius", minimum=1)
+        _check_int(self, "team_patience", minimum=0)
 
 
 @dataclass(frozen=True)

@@ -373,14 +373,14 @@ def test_act_defaults_shielded_and_unshielded():
     shielded = pol.episode(shield=True)
     assert asdict(shielded.shield) == {"patience": 2, "fallback_hold": 16, "distance_weight": 2.0, "swap": True,
                                        "swap_pause": 2, "step_aside": True, "rule_switch": 16, "switch_fallback": True,
-                                       "push_cost": 0.0, "push_radius": 16}
+                                       "push_cost": 0.0, "push_radius": 16, "team_patience": 0}
     assert asdict(shielded.sampling) == {"action_mode": "sample", "temperature": 0.3}
     # the paper's unshielded sampling, none of the shield's additions
     unshielded = pol.episode(shield=None)
     assert unshielded.shield is None and asdict(unshielded.sampling) == {"action_mode": "sample", "temperature": 1.0}
     assert asdict(ShieldConfig(patience=0, swap_pause=1, step_aside=False)) == {
         "patience": 0, "fallback_hold": 16, "distance_weight": 2.0, "swap": True, "swap_pause": 1, "step_aside": False,
-        "rule_switch": 16, "switch_fallback": True, "push_cost": 0.0, "push_radius": 16}
+        "rule_switch": 16, "switch_fallback": True, "push_cost": 0.0, "push_radius": 16, "team_patience": 0}
     assert asdict(pol.episode(shield=True, sampling=SamplingConfig("argmax", 0.5)).sampling) == {
         "action_mode": "argmax", "temperature": 0.5}
     for cls, bad in ((SamplingConfig, {"action_mode": "greedy"}), (SamplingConfig, {"temperature": 0.0}),

@@ -100,6 +100,8 @@ def test_stored_settings_are_the_configs_fields():
     # push prices are stored only when on (folders from before them stay comparable)
     priced = AlgoConfig(shield=ShieldConfig(push_cost=0.5)).run_settings("railgun-shield")
     assert (priced["push_cost"], priced["push_radius"]) == (0.5, 16)
+    assert "team_patience" not in shielded  # likewise the team handoff
+    assert AlgoConfig(shield=ShieldConfig(team_patience=32)).run_settings("railgun-shield")["team_patience"] == 32
     # unshielded: the paper's sampling and no shield settings
     assert config.run_settings("railgun") == {"algo_seed": 3, "checkpoint": "shipped",
                                               "precision": resolve_precision("auto"), "action_mode": "sample", "temperature": 1.0}

@@ -164,6 +164,8 @@ class AlgoConfig:
                 out.update(dataclasses.asdict(shield))
                 if shield.push_cost == 0:  # off: not stored, so folders from before push prices stay comparable
                     del out["push_cost"], out["push_radius"]
+                if shield.team_patience == 0:  # (likewise)
+                    del out["team_patience"]
         if algorithm == "pibt-priced":
             out.update(push_cost=self.shield.push_cost, push_radius=self.shield.push_radius)
         if algorithm in MAPF_ONLY:
