@@ -4,6 +4,17 @@ Grids, instances and scenario files, generators, BFS distance fields, the simula
 collision systems and metrics, and the PettingZoo / Gymnasium environments built on it.
 """
 
+import os as _os
+
+if "NUMBA_THREADING_LAYER" not in _os.environ:
+    # Our parallel kernels (BFS batches, push prices) may run in a process that then forks pool workers
+    # (`railgun eval --workers`, DAgger rounds): GNU OpenMP, numba's usual layer on Linux, is not fork-safe and
+    # the forked worker dies. "forksafe" picks TBB if installed, else numba's own workqueue. Set before any
+    # parallel kernel runs; an explicit NUMBA_THREADING_LAYER wins.
+    import numba as _numba
+
+    _numba.config.THREADING_LAYER = "forksafe"
+
 from .distance import (
     UNREACHABLE,
     DistanceBudgetError,

@@ -95,3 +95,31 @@ def test_eval_workers_exit_when_the_parent_is_killed(tmp_path):
            "eval", "--suite", "01-random.jsonl", "--algos", "pibt,greedy", "--workers", "2", "--out", "ev",
            "--no-progress", "--no-report"]
     assert _kill_parent_and_wait(cmd, 2, tmp_path) == []
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def test_pool_workers_fork_after_a_parallel_kernel_ran_here():
+    """A process that ran a parallel numba kernel (here the push prices') can still fork pool workers: with GNU
+    OpenMP as numba's threading layer the forked worker would be terminated (libgomp is not fork-safe)."""
+    import numba
+    import numpy as np
+
+    from railgun_env import make_instance
+    from railgun_env.distance import distance_store
+    from railgun_policy.planners.pibt import neighbor_table
+    from railgun_policy.planners.push_cost import move_costs_with_push_prices
+    from railgun_policy.workers import worker_pool
+
+    inst = make_instance("random", num_agents=16, seed=0, height=12, width=12)
+    store, nbr = distance_store(inst.grid.obstacles), neighbor_table(inst.grid.obstacles)
+    w = inst.grid.width
+    price = np.ones(len(nbr))  # every cell priced: every agent runs the parallel kernel
+    costs = move_costs_with_push_prices(store, nbr, price, inst.goals[:, 0] * w + inst.goals[:, 1],
+                                        inst.starts[:, 0] * w + inst.starts[:, 1], np.arange(16), radius=4)
+    assert costs.shape == (16, 5)
+    assert numba.threading_layer() != "omp"
+    with worker_pool(2) as pool:
+        assert list(pool.map(_square, range(4))) == [0, 1, 4, 9]
