@@ -95,6 +95,7 @@ def run_case(args: argparse.Namespace) -> dict:
     from railgun_env import distance as distance_module
     from railgun_policy.planners import PIBTPolicy
     from railgun_policy.policy import RailgunPolicy
+    from railgun_policy.settings import ShieldConfig
 
     spec = CASES[args.run_case]
     lifelong = args.lifelong or spec.get("lifelong", False)
@@ -108,6 +109,7 @@ def run_case(args: argparse.Namespace) -> dict:
     t0 = time.perf_counter()
     inst = make_instance(spec["agents"], spec["size"], kind, lifelong, goal_pool, args.steps, args.seed)
     policy = RailgunPolicy.from_pretrained(device="cpu", precision=args.precision, band_rows=args.band_rows)
+    shield = ShieldConfig().resolved(lifelong=lifelong)  # (the defaults of the kind of run)
     sim = Simulator(inst, on_target=on_target, validate=False)
     out = {"case": args.run_case, "map": inst.name, "agents": inst.num_agents, "mode": on_target,
            "torch_threads": torch.get_num_threads(), "setup_s": time.perf_counter() - t0, "rss_setup_gib": peak_rss_gib()}
@@ -123,7 +125,7 @@ def run_case(args: argparse.Namespace) -> dict:
         with torch.no_grad():
             logits = policy._forward([feats])[0]
         c = clock()
-        actions = policy.act(sim, logits=logits)
+        actions = policy.act(sim, shield=shield, logits=logits)
         d = clock()
         sim.step(actions)
         e = clock()

@@ -49,7 +49,7 @@ class PolicyGuide:
     def __init__(self, policy: RailgunPolicy, instance: Instance, temperature: float | None = GUIDE_DEFAULTS["temperature"],
                  distance_weight: float | None = GUIDE_DEFAULTS["distance_weight"], batch_size: int = 16) -> None:
         sampling = SamplingConfig("argmax", SHIELDED_TEMPERATURE if temperature is None else temperature)
-        shield = ShieldConfig() if distance_weight is None else ShieldConfig(distance_weight=distance_weight)
+        shield = ShieldConfig(distance_weight=distance_weight).resolved()
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.policy, self.instance = policy, instance

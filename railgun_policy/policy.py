@@ -339,13 +339,14 @@ class RailgunPolicy:
 
 
 def _shield_config(shield: ShieldConfig | bool | None) -> ShieldConfig | None:
+    """The resolved `ShieldConfig` of ``shield`` (True: the defaults; a distance weight not given: one-shot MAPF's)."""
     if shield is True:
-        return ShieldConfig()
+        return ShieldConfig().resolved()
     if shield is None or shield is False:
         return None
     if not isinstance(shield, ShieldConfig):
         raise TypeError(f"shield must be a ShieldConfig, True or None, got {type(shield).__name__}")
-    return shield
+    return shield.resolved()
 
 
 @dataclass
@@ -411,7 +412,7 @@ class Episode:
 
     def __init__(self, policy: RailgunPolicy, shield: ShieldConfig | None, sampling: SamplingConfig, seed: int = 0) -> None:
         self.policy = policy
-        self.shield = shield
+        self.shield = shield.resolved() if shield is not None else None
         self.sampling = sampling.resolved(shield is not None)
         self.seed = seed
         self.reset()

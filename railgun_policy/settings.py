@@ -30,6 +30,10 @@ SHIELDED_TEMPERATURE = 0.3
 """Softmax temperature of the shielded policy when none is given (chosen on the POGEMA dev sets, see the README)."""
 UNSHIELDED_TEMPERATURE = 1.0
 """Softmax temperature of the unshielded policy when none is given (the RAILGUN paper's sampling)."""
+RUN_DEFAULTS = {"distance_weight": (8.0, 2.0), "push_cost": (0.5, 0.0), "team_patience": (32, 0)}
+"""The `ShieldConfig` fields whose default (None) depends on the kind of run: (one-shot MAPF, lifelong). Chosen on
+the POGEMA dev sets (docs/shield.md, "Defaults"): in lifelong runs distance weight 8 lowered the throughput, and the
+push prices with the team handoff lowered it by 0.02%, so lifelong runs keep the shield as it was before them."""
 
 
 class SettingsError(ValueError):
@@ -54,7 +58,9 @@ def with_default(base: type, name: str, default: Any) -> Any:
 class ShieldConfig:
     """The CS-PIBT shield: the policy's preferences go through PIBT, so the actions are collision-free.
 
-    The defaults were chosen by measurement on the POGEMA dev sets (see the README)."""
+    The defaults were chosen by measurement on the POGEMA dev sets (see the README); ``distance_weight``,
+    ``push_cost`` and ``team_patience`` None are resolved per kind of run (`resolved`, `RUN_DEFAULTS`: one-shot
+    MAPF unless told it is lifelong)."""
 
     patience: int = setting(2,
         "steps without a new low of an agent's distance to its goal before it follows PIBT's distance order "
@@ -63,9 +69,10 @@ class ShieldConfig:
         "steps an agent keeps PIBT's distance order after the patience fallback last fired for it, even once it "
         "makes progress again (its goal ends the hold): a policy that keeps leading a free agent off its shortest "
         "path loses it for a while, not for one step; 0: off")
-    distance_weight: float = setting(2.0,
+    distance_weight: float | None = setting(None,
         "w: the preferences are the policy's probabilities times exp(-w * change), change in {-1, 0, +1} the "
-        "move's change of the distance to the goal; 0: off")
+        "move's change of the distance to the goal; 0: off; default: 8 in one-shot MAPF, 2 in lifelong runs",
+        type=float)
     swap: bool = setting(True,
         "lacam3's swap rule in PIBT: two agents facing each other in a corridor exchange places")
     swap_pause: int = setting(2,
@@ -82,31 +89,42 @@ class ShieldConfig:
         "the rule switch alternates the progress fallback too: in every other period of rule_switch steps "
         "without a new low the agent plans with the policy's preferences instead of the distance order (and "
         "its fallback hold is suspended), so a group that livelocks on distance orders gets the policy's")
-    push_cost: float = setting(0.0,
+    push_cost: float | None = setting(None,
         "lambda: entering the cell of an agent settled on its goal costs lambda * (steps since it arrived + 2) more "
         "in the cost-to-go behind the distance bias and the fallback, so agents in transit detour where a detour "
         "is cheaper than the push (one-shot MAPF: a push late in an episode costs the pushed agent all its time "
-        "since arriving); 0: off")
+        "since arriving); 0: off; default: 0.5 in one-shot MAPF, off in lifelong runs", type=float)
     push_radius: int = setting(16,
         "push_cost counts the settled agents within this many steps of an agent (its detours are planned in that "
         "ball, beyond it by distance)")
-    team_patience: int = setting(0,
+    team_patience: int | None = setting(None,
         "steps without a new low of any agent's distance to its goal after which the whole team plans as "
         "pibt-aside (PIBT's distance orders with the swap and step-aside rules; no policy, push prices or rule "
-        "switch) until an agent first reaches its current goal; 0: off")
+        "switch) until an agent first reaches its current goal; 0: off; default: 32 in one-shot MAPF, off in "
+        "lifelong runs", type=int)
 
     def __post_init__(self) -> None:
         _check_int(self, "patience", minimum=0)
         _check_int(self, "fallback_hold", minimum=0)
-        _check_float(self, "distance_weight", minimum=0.0)
+        if self.distance_weight is not None:
+            _check_float(self, "distance_weight", minimum=0.0)
         _check_bool(self, "swap")
         _check_int(self, "swap_pause", minimum=0)
         _check_bool(self, "step_aside")
         _check_int(self, "rule_switch", minimum=0)
         _check_bool(self, "switch_fallback")
-        _check_float(self, "push_cost", minimum=0.0)
+        if self.push_cost is not None:
+            _check_float(self, "push_cost", minimum=0.0)
         _check_int(self, "push_radius", minimum=1)
-        _check_int(self, "team_patience", minimum=0)
+        if self.team_patience is not None:
+            _check_int(self, "team_patience", minimum=0)
+
+    def resolved(self, lifelong: bool = False) -> "ShieldConfig":
+        """This config with the fields left None (`RUN_DEFAULTS`) filled in for a lifelong (``on_target="restart"``)
+        or a one-shot run."""
+        given = {name: getattr(self, name) for name in RUN_DEFAULTS}
+        return dataclasses.replace(self, **{name: RUN_DEFAULTS[name][int(lifelong)] if value is None else value
+                                            for name, value in given.items()})
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ API_EXPECTED = [
     r"\{'agent_0': -?[\d.]+, 'agent_1': -?[\d.]+, 'agent_2': -?[\d.]+, 'agent_3': -?[\d.]+\} [01]\.0\n",
     r"\(5, 12, 12\)\nrailgun-shield \{.*'a_collisions': 0, .*\}\npibt \{.*'a_collisions': 0, .*\}\nlacam solved \d+\n",
     r"6 \['lacam', 'pibt', 'railgun-shield'\]\n\{'checkpoint': 'shipped', 'temperature': 0\.5, 'patience': 3, "
-    r"'distance_weight': 2\.0, 'algo_seed': 0\}\n",
+    r"'distance_weight': 8\.0, 'algo_seed': 0\}\n",  # (the one-shot MAPF default, resolved and stored)
     r"\(8,\) True\n",
 ]
 SHIELD_EXPECTED = [

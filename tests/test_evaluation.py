@@ -125,7 +125,8 @@ def test_mapf_suite_end_to_end(suite, checkpoint, tmp_path):
         if r["algorithm"].startswith("railgun"):
             shielded = r["algorithm"] == "railgun-shield"
             sampling = SamplingConfig().resolved(shielded)
-            act = ShieldConfig() if shielded else ShieldConfig(patience=0, distance_weight=0.0, swap_pause=0, step_aside=False)
+            act = ShieldConfig().resolved() if shielded else ShieldConfig(patience=0, distance_weight=0.0, swap_pause=0,
+                                                                           step_aside=False)
             assert (r["action_mode"], r["temperature"], r["precision"]) == (sampling.action_mode, sampling.temperature,
                                                                         resolve_precision("auto"))
             assert r.get("patience", 0) == act.patience and r.get("swap_pause", 0) == act.swap_pause

@@ -81,7 +81,7 @@ def test_a_step_raises_the_choice_of_a_better_rollout_and_lowers_a_worse_one(wei
 def test_a_lone_agent_moves_as_its_recorded_choice(policy):
     grid = Grid(np.zeros((6, 7), dtype=bool))
     inst = Instance(grid, np.array([[0, 0]]), np.array([[4, 5]]), max_episode_steps=40)
-    rolls = group_rollouts(policy, inst, rollouts=3, seed=5)
+    rolls = group_rollouts(policy, inst, rollouts=3, seed=5, shield=ShieldConfig(distance_weight=2.0))
     assert len(rolls) == 3
     for r in rolls:
         T = len(r.positions) - 1

@@ -237,7 +237,7 @@ def test_patience_moves_a_policy_that_never_moves(patience):
     pol = _always_stay_policy()
     sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
     while not sim.done:
-        sim.step(pol.act(sim, shield=ShieldConfig(patience=0), sampling=SamplingConfig("argmax")))
+        sim.step(pol.act(sim, shield=ShieldConfig(patience=0, team_patience=0), sampling=SamplingConfig("argmax")))
     assert sim.metrics()["CSR"] == 0.0 and (sim.positions == inst.starts).all()
     pol.reset()
     sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
@@ -371,16 +371,22 @@ def test_act_defaults_shielded_and_unshielded():
     # the shield's defaults (chosen on the dev sets) and its sampling
     pol = RailgunPolicy.from_preset("tiny", device="cpu", seed=0)
     shielded = pol.episode(shield=True)
-    assert asdict(shielded.shield) == {"patience": 2, "fallback_hold": 16, "distance_weight": 2.0, "swap": True,
+    assert asdict(shielded.shield) == {"patience": 2, "fallback_hold": 16, "distance_weight": 8.0, "swap": True,
                                        "swap_pause": 2, "step_aside": True, "rule_switch": 16, "switch_fallback": True,
-                                       "push_cost": 0.0, "push_radius": 16, "team_patience": 0}
+                                       "push_cost": 0.5, "push_radius": 16, "team_patience": 32}
+    # distance weight, push prices and team handoff are resolved per kind of run: 8, 0.5 and 32 in one-shot MAPF,
+    # 2 and off in lifelong runs (the shield as before them); given ones stay
+    fields = lambda c: (c.distance_weight, c.push_cost, c.team_patience)  # noqa: E731
+    assert fields(ShieldConfig()) == (None, None, None)
+    assert fields(ShieldConfig().resolved(lifelong=True)) == (2.0, 0.0, 0)
+    assert fields(ShieldConfig(distance_weight=3.0, push_cost=1.0, team_patience=5).resolved(lifelong=True)) == (3.0, 1.0, 5)
     assert asdict(shielded.sampling) == {"action_mode": "sample", "temperature": 0.3}
     # the paper's unshielded sampling, none of the shield's additions
     unshielded = pol.episode(shield=None)
     assert unshielded.shield is None and asdict(unshielded.sampling) == {"action_mode": "sample", "temperature": 1.0}
     assert asdict(ShieldConfig(patience=0, swap_pause=1, step_aside=False)) == {
-        "patience": 0, "fallback_hold": 16, "distance_weight": 2.0, "swap": True, "swap_pause": 1, "step_aside": False,
-        "rule_switch": 16, "switch_fallback": True, "push_cost": 0.0, "push_radius": 16, "team_patience": 0}
+        "patience": 0, "fallback_hold": 16, "distance_weight": None, "swap": True, "swap_pause": 1, "step_aside": False,
+        "rule_switch": 16, "switch_fallback": True, "push_cost": None, "push_radius": 16, "team_patience": None}
     assert asdict(pol.episode(shield=True, sampling=SamplingConfig("argmax", 0.5)).sampling) == {
         "action_mode": "argmax", "temperature": 0.5}
     for cls, bad in ((SamplingConfig, {"action_mode": "greedy"}), (SamplingConfig, {"temperature": 0.0}),

@@ -203,7 +203,7 @@ def test_pibt_priced_algorithm():
 
     inst = make_instance("maze", num_agents=12, seed=2, height=12, width=12)
     with pytest.raises(AlgorithmError, match="push-cost"):
-        run_classical(inst, "pibt-priced", "mapf", AlgoConfig())
+        run_classical(inst, "pibt-priced", "mapf", AlgoConfig(shield=ShieldConfig(push_cost=0.0)))
     rec = run_classical(inst, "pibt-priced", "mapf", AlgoConfig(shield=ShieldConfig(push_cost=0.5)))
     assert rec["algorithm"] == "pibt-priced" and rec["a_collisions"] == 0 and rec["o_collisions"] == 0
     assert AlgoConfig(shield=ShieldConfig(push_cost=0.5)).run_settings("pibt-priced", "mapf")["push_cost"] == 0.5

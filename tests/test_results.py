@@ -95,13 +95,15 @@ def test_stored_settings_are_the_configs_fields():
     config = AlgoConfig(seed=3, shield=ShieldConfig(patience=5))
     shielded = config.run_settings("railgun-shield")
     assert shielded == {"algo_seed": 3, "checkpoint": "shipped", "precision": resolve_precision("auto"),
-                        "action_mode": "sample", "temperature": 0.3, "patience": 5, "distance_weight": 2.0, "swap": True, "swap_pause": 2,
-                        "step_aside": True, "rule_switch": 16, "fallback_hold": 16, "switch_fallback": True}
-    # push prices are stored only when on (folders from before them stay comparable)
-    priced = AlgoConfig(shield=ShieldConfig(push_cost=0.5)).run_settings("railgun-shield")
-    assert (priced["push_cost"], priced["push_radius"]) == (0.5, 16)
-    assert "team_patience" not in shielded  # likewise the team handoff
-    assert AlgoConfig(shield=ShieldConfig(team_patience=32)).run_settings("railgun-shield")["team_patience"] == 32
+                        "action_mode": "sample", "temperature": 0.3, "patience": 5, "distance_weight": 8.0, "swap": True, "swap_pause": 2,
+                        "step_aside": True, "rule_switch": 16, "fallback_hold": 16, "switch_fallback": True,
+                        "push_cost": 0.5, "push_radius": 16, "team_patience": 32}
+    # lifelong runs store their own resolved distance weight, and neither push prices nor team handoff (off there)
+    lifelong = config.run_settings("railgun-shield", mode="lmapf")
+    assert lifelong["distance_weight"] == 2.0 and not {"push_cost", "push_radius", "team_patience"} & set(lifelong)
+    # push prices and the team handoff are stored only when on (folders from before them stay comparable)
+    off = AlgoConfig(shield=ShieldConfig(push_cost=0.0, team_patience=0)).run_settings("railgun-shield")
+    assert not {"push_cost", "push_radius", "team_patience"} & set(off)
     # unshielded: the paper's sampling and no shield settings
     assert config.run_settings("railgun") == {"algo_seed": 3, "checkpoint": "shipped",
                                               "precision": resolve_precision("auto"), "action_mode": "sample", "temperature": 1.0}

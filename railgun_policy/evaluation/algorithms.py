@@ -130,9 +130,9 @@ class AlgoConfig:
         """``precision`` with ``"auto"`` resolved for ``device`` on this machine (`resolve_precision`)."""
         return resolve_precision(self.precision, self.device)
 
-    def shield_of(self, algorithm: str) -> ShieldConfig | None:
-        """The shield ``algorithm`` runs with (None: unshielded)."""
-        return self.shield if algorithm == "railgun-shield" else None
+    def shield_of(self, algorithm: str, mode: str = "mapf") -> ShieldConfig | None:
+        """The resolved shield ``algorithm`` runs with in ``mode`` (None: unshielded)."""
+        return self.shield.resolved(lifelong=mode == "lmapf") if algorithm == "railgun-shield" else None
 
     def sampling_of(self, algorithm: str, mode: str) -> SamplingConfig:
         """The resolved `SamplingConfig` of a learned ``algorithm`` in ``mode`` (``"lmapf"``: lifelong defaults)."""
@@ -154,7 +154,7 @@ class AlgoConfig:
             if self.symmetries != 1:
                 out["symmetries"] = self.symmetries
         if algorithm in LEARNED:
-            shield = self.shield_of(algorithm)
+            shield = self.shield_of(algorithm, mode)
             out["checkpoint"] = _checkpoint_label(self.checkpoint)
             out["precision"] = self.resolved_precision()
             out.update(dataclasses.asdict(self.sampling_of(algorithm, mode)))
@@ -164,10 +164,11 @@ class AlgoConfig:
                 out.update(dataclasses.asdict(shield))
                 if shield.push_cost == 0:  # off: not stored, so folders from before push prices stay comparable
                     del out["push_cost"], out["push_radius"]
-                if shield.team_patience == 0:  # (likewise)
+                if shield.team_patience == 0:  # (likewise: folders from before the team handoff)
                     del out["team_patience"]
         if algorithm == "pibt-priced":
-            out.update(push_cost=self.shield.push_cost, push_radius=self.shield.push_radius)
+            priced = self.shield.resolved(lifelong=mode == "lmapf")
+            out.update(push_cost=priced.push_cost, push_radius=priced.push_radius)
         if algorithm in MAPF_ONLY:
             out["lacam_time"] = self.lacam_time
         if algorithm == "lacam-lifelong":
@@ -303,10 +304,11 @@ def run_classical(instance: Instance, algorithm: str, mode: str, config: AlgoCon
         from ..planners.pibt import PIBTPolicy
 
         priced = algorithm == "pibt-priced"
-        if priced and config.shield.push_cost <= 0:
+        shield = config.shield.resolved(lifelong=mode == "lmapf")
+        if priced and shield.push_cost <= 0:
             raise AlgorithmError("pibt-priced needs push prices: pass --push-cost > 0")
-        policy = PIBTPolicy(config.seed, aside=algorithm != "pibt", push_cost=config.shield.push_cost if priced else 0.0,
-                            push_radius=config.shield.push_radius)
+        policy = PIBTPolicy(config.seed, aside=algorithm != "pibt", push_cost=shield.push_cost if priced else 0.0,
+                            push_radius=shield.push_radius)
         return run_stepwise(instance, policy, algorithm, mode, config.seed, on_paths)
     if algorithm == "lacam-lifelong":
         from ..planners.lifelong import LifelongLaCAM
@@ -379,7 +381,7 @@ def run_learned(instances: list[Instance], policy, algorithm: str, mode: str, co
 
     if algorithm not in LEARNED:
         raise AlgorithmError(f"{algorithm!r} is not a learned algorithm")
-    shield = config.shield_of(algorithm)
+    shield = config.shield_of(algorithm, mode)
     sampling = config.sampling_of(algorithm, mode)
     waiting = (RunningEpisode(i, make_simulator(inst), policy.episode(shield=shield, sampling=sampling,
                                                                       seed=episode_seed(inst, config.seed)),

@@ -65,7 +65,14 @@ class GroupConfig:
     agent_credit: float = setting(0.0, "c in [0, 1]: an agent's advantage is (1 - c) x its rollout's plus c x its "
                                        "own (its group mean cost minus its cost, over its spread in the group)")
     max_steps: int = setting(256, "episode length of the rollouts")
-    push_cost: float = setting(0.0, "the shield's push_cost in the rollouts (ShieldConfig; 0: no push prices)")
+    push_cost: float | None = setting(None,
+        "the shield's push_cost in the rollouts (ShieldConfig; 0: no push prices; default: the shield's for "
+        "one-shot MAPF)", type=float)
+    distance_weight: float | None = setting(None,
+        "the shield's distance_weight in the rollouts (default: the shield's for one-shot MAPF)", type=float)
+    team_patience: int | None = setting(None,
+        "the shield's team_patience in the rollouts (0: no team handoff; default: the shield's for one-shot MAPF)",
+        type=int)
     chunk: int = setting(32, "states per U-Net pass of the gradient step")
     save_every: int = setting(5, "updates between writes of OUT/last")
     max_minutes: float | None = setting(None, "stop after this many minutes (resumable)", type=float)
@@ -81,8 +88,12 @@ class GroupConfig:
             raise ValueError(f"lr must be > 0 and anchor_weight >= 0, got {self.lr} and {self.anchor_weight}")
         if not 0.0 <= self.agent_credit <= 1.0:
             raise ValueError(f"agent_credit must lie in [0, 1], got {self.agent_credit}")
-        if self.push_cost < 0:
-            raise ValueError(f"push_cost must be >= 0, got {self.push_cost}")
+        self.shield()  # (validates push_cost, distance_weight and team_patience)
+
+    def shield(self) -> ShieldConfig:
+        """The resolved shield of the rollouts."""
+        return ShieldConfig(push_cost=self.push_cost, distance_weight=self.distance_weight,
+                            team_patience=self.team_patience).resolved()
 
 
 @dataclass
@@ -242,7 +253,7 @@ def train_group(cfg: GroupConfig, device: str = "cpu", progress: bool = True) ->
         optimizer.load_state_dict(state["optimizer"])
         start = int(state["update"])
         _trim_log(out / "log.csv", start)  # lines of updates after the last save are redone
-    shield = ShieldConfig(push_cost=cfg.push_cost)
+    shield = cfg.shield()
     t_start = time.perf_counter()
     update = start
     for update in range(start, cfg.updates):
