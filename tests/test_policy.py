@@ -15,6 +15,7 @@ from railgun_env.distance import distance_fields
 from railgun_policy.features import build_features
 from railgun_policy.policy import CheckpointError, RailgunPolicy
 from railgun_policy.settings import SamplingConfig, SettingsError, ShieldConfig
+from stay_policy import always_stay_policy
 
 
 @pytest.fixture(scope="module")
@@ -216,15 +217,6 @@ def test_stepwise_policy_in_railgun_solve(policy, tmp_path):
         assert again["SoC"] == rec["SoC"] and again["ep_length"] == rec["ep_length"]
 
 
-def _always_stay_policy() -> RailgunPolicy:
-    """A policy that puts almost all probability on 'stay' everywhere (zero head weights, a large stay bias)."""
-    pol = RailgunPolicy.from_preset("tiny", device="cpu", seed=0)
-    with torch.no_grad():
-        pol.model.head.weight.zero_()
-        pol.model.head.bias.copy_(torch.tensor([10.0, 0.0, 0.0, 0.0, 0.0]))
-    return pol
-
-
 @pytest.mark.parametrize("patience", [1, 2, 4])
 def test_patience_moves_a_policy_that_never_moves(patience):
     """Hand-worked: two agents alone in their rows of an open 2x6 map, 5 cells from their goals, under a policy
@@ -234,7 +226,7 @@ def test_patience_moves_a_policy_that_never_moves(patience):
     from railgun_env import Instance, parse_pogema_map
 
     inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 5]], [[0, 5], [1, 0]])
-    pol = _always_stay_policy()
+    pol = always_stay_policy()
     sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
     while not sim.done:
         sim.step(pol.act(sim, shield=ShieldConfig(patience=0, team_patience=0), sampling=SamplingConfig("argmax")))
@@ -262,7 +254,7 @@ def test_fallback_hold_keeps_distance_order_for_hold_steps(patience, hold, arriv
     from railgun_env import Instance, parse_pogema_map
 
     inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 5]], [[0, 5], [1, 0]])
-    pol = _always_stay_policy()
+    pol = always_stay_policy()
     shield = ShieldConfig(patience=patience, fallback_hold=hold)
     sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
     while not sim.done:
@@ -283,7 +275,7 @@ def test_fallback_hold_outlasts_a_blocked_step():
 
     obstacles = parse_pogema_map("......").obstacles
     goals = np.array([[0, 5]])
-    pol = _always_stay_policy()
+    pol = always_stay_policy()
     episode = pol.episode(ShieldConfig(patience=2, fallback_hold=3, rule_switch=0), SamplingConfig("argmax"))
     seen = [int(episode.act((obstacles, np.array([[0, col]]), goals))[0]) for col in (0, 0, 0, 1, 1, 2)]
     assert seen == [0, 0, 4, 4, 4, 0]
@@ -298,7 +290,7 @@ def test_switch_fallback_hands_stalled_agents_back_to_the_policy(switch_fallback
     from railgun_env import Instance, parse_pogema_map
 
     inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 5]], [[0, 5], [1, 0]])
-    pol = _always_stay_policy()
+    pol = always_stay_policy()
     shield = ShieldConfig(patience=2, fallback_hold=0, rule_switch=2, switch_fallback=switch_fallback)
     sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
     while not sim.done:
@@ -317,7 +309,7 @@ def test_fallback_hold_ends_at_a_new_goal(hold, arrivals):
 
     seq = [[0, 4] if j % 2 == 0 else [0, 0] for j in range(8)]
     inst = Instance(parse_pogema_map("....."), [[0, 0]], [[0, 4]], goal_sequences=[seq])
-    pol = _always_stay_policy()
+    pol = always_stay_policy()
     shield = ShieldConfig(patience=2, fallback_hold=hold)
     sim = Simulator(inst, collision_system="strict", on_target="restart", max_episode_steps=18)
     while not sim.done:
@@ -333,7 +325,7 @@ def test_distance_weight_against_a_policy_that_stays(weight, moves):
     from railgun_env import Instance, parse_pogema_map
 
     inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 5]], [[0, 5], [1, 0]])
-    pol = _always_stay_policy()
+    pol = always_stay_policy()
     sim = Simulator(inst, collision_system="strict", max_episode_steps=20)
     while not sim.done:
         sim.step(pol.act(sim, shield=ShieldConfig(patience=0, distance_weight=weight, swap_pause=0),
@@ -348,7 +340,7 @@ def test_distance_weight_against_a_policy_that_stays(weight, moves):
 def test_swap_pause_marks_agents_going_back_and_forth():
     """An agent whose last four cells were A, B, A, B off its goal loses the swap rule for the next
     ``swap_pause`` steps; agents that wait, walk on, or go back and forth onto their goal keep it."""
-    pol = _always_stay_policy()
+    pol = always_stay_policy()
     from railgun_env import Instance, parse_pogema_map
 
     inst = Instance(parse_pogema_map("......\n......\n......\n......"), [[0, 0], [1, 0], [2, 0], [3, 0]],

@@ -4,22 +4,11 @@ fallbacks off, so only the handoff can move anyone."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
-import torch
 
 from railgun_env import Instance, Simulator, parse_pogema_map
-from railgun_policy.policy import RailgunPolicy
 from railgun_policy.settings import SamplingConfig, SettingsError, ShieldConfig
-
-
-def _always_stay_policy() -> RailgunPolicy:
-    """Almost all probability on 'stay' everywhere (zero head weights, a large stay bias)."""
-    pol = RailgunPolicy.from_preset("tiny", device="cpu", seed=0)
-    with torch.no_grad():
-        pol.model.head.weight.zero_()
-        pol.model.head.bias.copy_(torch.tensor([10.0, 0.0, 0.0, 0.0, 0.0]))
-    return pol
+from stay_policy import always_stay_policy
 
 
 def _shield(team_patience: int) -> ShieldConfig:
@@ -28,7 +17,7 @@ def _shield(team_patience: int) -> ShieldConfig:
 
 
 def _run(inst: Instance, shield: ShieldConfig, steps: int, **sim_kw) -> Simulator:
-    pol = _always_stay_policy()
+    pol = always_stay_policy()
     sim = Simulator(inst, collision_system="strict", max_episode_steps=steps, **sim_kw)
     while not sim.done:
         sim.step(pol.act(sim, shield=shield, sampling=SamplingConfig("argmax")))
