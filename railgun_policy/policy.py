@@ -339,7 +339,8 @@ class RailgunPolicy:
 
 
 def _shield_config(shield: ShieldConfig | bool | None) -> ShieldConfig | None:
-    """The resolved `ShieldConfig` of ``shield`` (True: the defaults; a distance weight not given: one-shot MAPF's)."""
+    """The resolved `ShieldConfig` of ``shield`` (True: the defaults; fields left None: one-shot MAPF's values,
+    `ShieldConfig.resolved`)."""
     if shield is True:
         return ShieldConfig().resolved()
     if shield is None or shield is False:
@@ -407,7 +408,10 @@ class Episode:
     that many steps until it progresses), each switch raising its priority by a random amount, so a group in a
     livelock gets another rule and another order (0: off); with ``switch_fallback`` every other such period also
     hands the agent back to the policy's preferences (the fallback and its hold paused), since a group can livelock
-    on distance orders too.
+    on distance orders too. ``push_cost`` prices entering the cells of agents settled on their goals in the
+    cost-to-go behind the distance bias and the fallback (`planners.push_cost`); ``team_patience``: a team
+    without a new low of any agent's distance for that many steps plans as pibt-aside until an agent first
+    reaches its goal. A config's fields left None are resolved for one-shot MAPF (`ShieldConfig.resolved`).
     """
 
     def __init__(self, policy: RailgunPolicy, shield: ShieldConfig | None, sampling: SamplingConfig, seed: int = 0) -> None:
