@@ -30,7 +30,7 @@ SHIELDED_TEMPERATURE = 0.3
 """Softmax temperature of the shielded policy when none is given (chosen on the POGEMA dev sets, see the README)."""
 UNSHIELDED_TEMPERATURE = 1.0
 """Softmax temperature of the unshielded policy when none is given (the RAILGUN paper's sampling)."""
-RUN_DEFAULTS = {"distance_weight": (8.0, 2.0), "push_cost": (0.5, 0.0), "team_patience": (32, 0)}
+RUN_DEFAULTS = {"distance_weight": (8.0, 2.0), "push_cost": (0.5, 0.0), "team_patience": (16, 0)}
 """The `ShieldConfig` fields whose default (None) depends on the kind of run: (one-shot MAPF, lifelong). Chosen on
 the POGEMA dev sets (docs/shield.md, "Defaults"): in lifelong runs distance weight 8 lowered the throughput, and the
 push prices with the team handoff lowered it by 0.02%, so lifelong runs keep the shield as it was before them."""
@@ -100,7 +100,7 @@ class ShieldConfig:
     team_patience: int | None = setting(None,
         "steps without a new low of any agent's distance to its goal after which the whole team plans as "
         "pibt-aside (PIBT's distance orders with the swap and step-aside rules; no policy, push prices or rule "
-        "switch) until an agent first reaches its current goal; 0: off; default: 32 in one-shot MAPF, off in "
+        "switch) until an agent first reaches its current goal; 0: off; default: 16 in one-shot MAPF, off in "
         "lifelong runs", type=int)
 
     def __post_init__(self) -> None:

@@ -328,7 +328,7 @@ def test_distance_weight_against_a_policy_that_stays(weight, moves):
     pol = always_stay_policy()
     sim = Simulator(inst, collision_system="strict", max_episode_steps=20)
     while not sim.done:
-        sim.step(pol.act(sim, shield=ShieldConfig(patience=0, distance_weight=weight, swap_pause=0),
+        sim.step(pol.act(sim, shield=ShieldConfig(patience=0, distance_weight=weight, swap_pause=0, team_patience=0),
                          sampling=SamplingConfig("argmax", temperature=1.0)))
     m = sim.metrics()
     if moves:
@@ -365,8 +365,8 @@ def test_act_defaults_shielded_and_unshielded():
     shielded = pol.episode(shield=True)
     assert asdict(shielded.shield) == {"patience": 2, "fallback_hold": 16, "distance_weight": 8.0, "swap": True,
                                        "swap_pause": 2, "step_aside": True, "rule_switch": 16, "switch_fallback": True,
-                                       "push_cost": 0.5, "push_radius": 16, "team_patience": 32}
-    # distance weight, push prices and team handoff are resolved per kind of run: 8, 0.5 and 32 in one-shot MAPF,
+                                       "push_cost": 0.5, "push_radius": 16, "team_patience": 16}
+    # distance weight, push prices and team handoff are resolved per kind of run: 8, 0.5 and 16 in one-shot MAPF,
     # 2 and off in lifelong runs (the shield as before them); given ones stay
     fields = lambda c: (c.distance_weight, c.push_cost, c.team_patience)  # noqa: E731
     assert fields(ShieldConfig()) == (None, None, None)
@@ -443,7 +443,8 @@ def test_step_aside_lets_an_agent_pass_one_that_stands_on_its_goal():
     policy's stay logit); agent 1 stands on its goal (0,2) and, once it has to move, prefers right over left and
     down (logits stay 10, right 2, left 1). Stepping aside: pushed at step 2, agent 1 goes down to (1,2) (right
     is on agent 0's way, left is agent 0's cell), comes back at step 3, and agent 0 arrives at step 6: makespan 6,
-    SoC 6 + 3. Without it agent 1 is pushed right in front of agent 0 and they push each other back and forth."""
+    SoC 6 + 3. Without it agent 1 is pushed right in front of agent 0 and they push each other back and forth (the
+    team handoff, which would end that, is off here)."""
     from railgun_env import Instance, parse_pogema_map
 
     inst = Instance(parse_pogema_map("........\n........"), [[0, 0], [0, 2]], [[0, 6], [0, 2]])
@@ -457,7 +458,7 @@ def test_step_aside_lets_an_agent_pass_one_that_stands_on_its_goal():
         sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
         trace = []
         while not sim.done:
-            sim.step(pol.act(sim, shield=ShieldConfig(patience=0, distance_weight=20.0, step_aside=aside),
+            sim.step(pol.act(sim, shield=ShieldConfig(patience=0, distance_weight=20.0, step_aside=aside, team_patience=0),
                              sampling=SamplingConfig("argmax", temperature=1.0)))
             trace.append(sim.positions[1].tolist())
         results[aside] = (sim.metrics(), trace)

@@ -97,7 +97,7 @@ def test_stored_settings_are_the_configs_fields():
     assert shielded == {"algo_seed": 3, "checkpoint": "shipped", "precision": resolve_precision("auto"),
                         "action_mode": "sample", "temperature": 0.3, "patience": 5, "distance_weight": 8.0, "swap": True, "swap_pause": 2,
                         "step_aside": True, "rule_switch": 16, "fallback_hold": 16, "switch_fallback": True,
-                        "push_cost": 0.5, "push_radius": 16, "team_patience": 32}
+                        "push_cost": 0.5, "push_radius": 16, "team_patience": 16}
     # lifelong runs store their own resolved distance weight, and neither push prices nor team handoff (off there)
     lifelong = config.run_settings("railgun-shield", mode="lmapf")
     assert lifelong["distance_weight"] == 2.0 and not {"push_cost", "push_radius", "team_patience"} & set(lifelong)
