@@ -4,10 +4,12 @@ For every instance both solve, each agent's cost (POGEMA's: the step after which
 its first arrival: the excess over LaCAM* up to the first arrival (a slower way there) and the cost after it (the
 agent reached its goal, was moved off it, and came back later: its cost runs to the last return). Beside these:
 how often an agent on its goal leaves it, the share of those leaves where another agent entered the cell at the
-same step (a push: PIBT moves a low-priority agent out of a higher one's way), and the share of the off-goal
+same step (a push: PIBT moves a low-priority agent out of a higher one's way), the share of the off-goal
 agent-steps that the shield planned on the progress fallback's distance order (`Episode.last_step`, read after each step through
 `run_lockstep`'s ``on_step``) rather than
-on the policy's preferences. Every per-agent sum is checked against the simulator's SoC.
+on the policy's preferences, and the detours: off-goal steps on which an agent waits or moves away from its goal
+(LaCAM*'s beside them), with the share of the shield's that PIBT forced (the executed action is not the head of
+the agent's preference order: it was blocked or pushed). Every per-agent sum is checked against the simulator's SoC.
 
 Prints one markdown table per set and agent count. Run from the repository root:
 
@@ -25,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from railgun_env.grid import MOVES
 from railgun_policy.evaluation.algorithms import episode_seed, load_policy, make_simulator, run_lacam
 from railgun_policy.evaluation.suite import discover_suite, load_suite
 from railgun_policy.lockstep import RunningEpisode, run_lockstep
@@ -44,16 +47,28 @@ def costs_and_first_arrivals(trajectory: np.ndarray, goals: np.ndarray) -> tuple
     return cost, np.minimum(first, cost)
 
 
+def detour_steps(instance, before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """``(N,)`` bool: the agents off their goals at ``before`` that wait or move away from their goals by ``after``."""
+    d_before = instance.distances.distances(instance.goals, before)
+    d_after = instance.distances.distances(instance.goals, after)
+    return (d_before > 0) & (d_after >= d_before)
+
+
 def shield_episode(policy, instance, shield: ShieldConfig, seed: int) -> dict:
-    """One shielded episode (`run_lockstep`) with its trajectory, goal leaves, pushes and fallback agent-steps."""
+    """One shielded episode (`run_lockstep`) with its trajectory, goal leaves, pushes, fallback agent-steps and
+    detours (all, and those PIBT forced against the agent's first choice)."""
     goals = np.asarray(instance.goals, dtype=np.int64)
-    counts = dict(leaves=0, pushes=0, off_goal_steps=0, fallback_steps=0)
+    counts = dict(leaves=0, pushes=0, off_goal_steps=0, fallback_steps=0, detours=0, forced_detours=0)
 
     def observe(ep: RunningEpisode) -> None:
         before, after = ep.positions[-2], ep.positions[-1]
         on_before = (before == goals).all(axis=1)
         counts["off_goal_steps"] += int((~on_before).sum())
         counts["fallback_steps"] += int((ep.episode.last_step.on_fallback & ~on_before).sum())
+        detour = detour_steps(instance, before, after)
+        executed = np.argmax((MOVES[None] == (after - before)[:, None]).all(axis=2), axis=1)
+        counts["detours"] += int(detour.sum())
+        counts["forced_detours"] += int((detour & (executed != ep.episode.last_step.first_choice)).sum())
         left = np.flatnonzero(on_before & ~(after == goals).all(axis=1))
         counts["leaves"] += len(left)
         if len(left):
@@ -110,22 +125,27 @@ def main() -> None:
         row["lacam_first"] += lacam_first.sum()
         row["after"] += (cost - first).sum()
         row["lacam_after"] += (lacam_cost - lacam_first).sum()
-        for key in ("leaves", "pushes", "off_goal_steps", "fallback_steps"):
+        lacam_traj = np.asarray(lacam_paths[0])
+        row["lacam_detours"] += sum(int(detour_steps(inst, lacam_traj[t], lacam_traj[t + 1]).sum())
+                                    for t in range(len(lacam_traj) - 1))
+        for key in ("leaves", "pushes", "off_goal_steps", "fallback_steps", "detours", "forced_detours"):
             row[key] += ep[key]
     print(f"{len(instances)} instances in {time.perf_counter() - t0:.0f} s; shield {shield}, seed {args.seed}, "
           f"LaCAM* {args.lacam_time:g} s\n")
     print("| set | agents | both solved / run | SoC / LaCAM | excess per agent: to first arrival | after it "
-          "(LaCAM's) | goal leaves per agent | pushes / leaves | fallback share of off-goal agent-steps |")
-    print("|---|---:|---|---:|---:|---:|---:|---:|---:|")
+          "(LaCAM's) | goal leaves per agent | pushes / leaves | fallback share of off-goal agent-steps | "
+          "detours per agent (LaCAM's) | forced / detours |")
+    print("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for (set_name, n), r in sorted(cells.items()):
         if not r["both"]:
-            print(f"| {set_name} | {n} | 0 / {r['instances']:.0f} | - | - | - | - | - | - |")
+            print(f"| {set_name} | {n} | 0 / {r['instances']:.0f} | - | - | - | - | - | - | - | - |")
             continue
         a = r["agents"]
         print(f"| {set_name} | {n} | {r['both']:.0f} / {r['instances']:.0f} | {r['soc'] / r['lacam_soc']:.3f} | "
               f"{(r['first'] - r['lacam_first']) / a:.2f} | {r['after'] / a:.2f} ({r['lacam_after'] / a:.2f}) | "
               f"{r['leaves'] / a:.2f} | {r['pushes'] / max(r['leaves'], 1):.2f} | "
-              f"{r['fallback_steps'] / max(r['off_goal_steps'], 1):.2f} |")
+              f"{r['fallback_steps'] / max(r['off_goal_steps'], 1):.2f} | "
+              f"{r['detours'] / a:.2f} ({r['lacam_detours'] / a:.2f}) | {r['forced_detours'] / max(r['detours'], 1):.2f} |")
 
 
 if __name__ == "__main__":
