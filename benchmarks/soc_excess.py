@@ -27,11 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from railgun_env.grid import MOVES
 from railgun_policy.evaluation.algorithms import episode_seed, load_policy, make_simulator, run_lacam
 from railgun_policy.evaluation.suite import discover_suite, load_suite
 from railgun_policy.lockstep import RunningEpisode, run_lockstep
 from railgun_policy.planners import pogema_costs
+from railgun_policy.planners.pibt import actions_from_moves
 from railgun_policy.settings import ShieldConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -66,7 +66,7 @@ def shield_episode(policy, instance, shield: ShieldConfig, seed: int) -> dict:
         counts["off_goal_steps"] += int((~on_before).sum())
         counts["fallback_steps"] += int((ep.episode.last_step.on_fallback & ~on_before).sum())
         detour = detour_steps(instance, before, after)
-        executed = np.argmax((MOVES[None] == (after - before)[:, None]).all(axis=2), axis=1)
+        executed = actions_from_moves(before, after)
         counts["detours"] += int(detour.sum())
         counts["forced_detours"] += int((detour & (executed != ep.episode.last_step.first_choice)).sum())
         left = np.flatnonzero(on_before & ~(after == goals).all(axis=1))
