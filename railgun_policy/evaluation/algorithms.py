@@ -130,9 +130,13 @@ class AlgoConfig:
         """``precision`` with ``"auto"`` resolved for ``device`` on this machine (`resolve_precision`)."""
         return resolve_precision(self.precision, self.device)
 
+    def shield_in(self, mode: str = "mapf") -> ShieldConfig:
+        """``shield`` with its per-run defaults resolved for ``mode`` (``"lmapf"``: lifelong; `ShieldConfig.resolved`)."""
+        return self.shield.resolved(lifelong=mode == "lmapf")
+
     def shield_of(self, algorithm: str, mode: str = "mapf") -> ShieldConfig | None:
         """The resolved shield ``algorithm`` runs with in ``mode`` (None: unshielded)."""
-        return self.shield.resolved(lifelong=mode == "lmapf") if algorithm == "railgun-shield" else None
+        return self.shield_in(mode) if algorithm == "railgun-shield" else None
 
     def sampling_of(self, algorithm: str, mode: str) -> SamplingConfig:
         """The resolved `SamplingConfig` of a learned ``algorithm`` in ``mode`` (``"lmapf"``: lifelong defaults)."""
@@ -167,7 +171,7 @@ class AlgoConfig:
                 if shield.team_patience == 0:  # (likewise: folders from before the team handoff)
                     del out["team_patience"]
         if algorithm == "pibt-priced":
-            priced = self.shield.resolved(lifelong=mode == "lmapf")
+            priced = self.shield_in(mode)
             out.update(push_cost=priced.push_cost, push_radius=priced.push_radius)
         if algorithm in MAPF_ONLY:
             out["lacam_time"] = self.lacam_time
@@ -304,7 +308,7 @@ def run_classical(instance: Instance, algorithm: str, mode: str, config: AlgoCon
         from ..planners.pibt import PIBTPolicy
 
         priced = algorithm == "pibt-priced"
-        shield = config.shield.resolved(lifelong=mode == "lmapf")
+        shield = config.shield_in(mode)
         if priced and shield.push_cost <= 0:
             raise AlgorithmError("pibt-priced needs push prices: pass --push-cost > 0")
         policy = PIBTPolicy(config.seed, aside=algorithm != "pibt", push_cost=shield.push_cost if priced else 0.0,
