@@ -32,7 +32,8 @@ import torch
 from railgun_env.baselines import AgentState, as_agent_state
 from railgun_env.distance import distance_store
 from railgun_env.files import atomic_write, atomic_write_text
-from railgun_env.grid import NUM_ACTIONS
+from railgun_env.grid import NUM_ACTIONS, Grid
+from railgun_env.instance import Instance
 
 from .features import (
     gather_agent_logits,
@@ -42,8 +43,10 @@ from .features import (
     transform_features,
     transform_logits,
 )
+from .planners.lacam import LaCAM
 from .planners.push_cost import PushPrices
 from .planners.pibt import (
+    actions_from_moves,
     distance_preferences_kernel,
     initial_priorities,
     neighbor_table,
@@ -115,6 +118,10 @@ def checkpoint_folder(path: str | Path | None) -> Path:
 MAX_PASS_CELLS = 1 << 19
 """Maps with more padded cells than this (e.g. beyond 512x1024) run the U-Net in row bands (`tiled_forward`) unless
 `RailgunPolicy` is given ``band_rows``; the whole-map pass's activations grow with the map."""
+
+RESCUE_TIME_LIMIT = 10.0
+"""Seconds a rescue plan (`ShieldConfig.rescue_nodes`) may take at most: a safety net; the node and turn budgets
+are meant to end it first, so that the plan does not depend on the machine's speed."""
 
 
 def distance_log_bias(move_dist: np.ndarray, distance_weight: float) -> np.ndarray:
@@ -377,9 +384,14 @@ class _ShieldState:
     clock: int  # this episode's step: the state's clock, or the calls so far for states without one
     arrived: np.ndarray  # whether each agent has stood on its current goal (``team_patience``)
     team_idle: int = 0  # steps since any agent's distance reached a new low
+    sum_best: int = 0  # the lowest summed distance of the agents to their goals so far (rescue_patience)
+    sum_idle: int = 0  # steps since the summed distance reached a new low
     handed_off: bool = False  # the team plans as pibt-aside until a first arrival
     history: list = field(default_factory=list)
     history_t: int = -1
+    rescue: np.ndarray | None = None  # (T + 1, K, 2) the rescue plan's positions of the active agents (rescue_nodes)
+    rescue_step: int = 0  # the plan's index of the current positions
+    rescue_agents: np.ndarray | None = None  # (K,) the agents the plan moves
 
 
 class Episode:
@@ -411,7 +423,10 @@ class Episode:
     on distance orders too. ``push_cost`` prices entering the cells of agents settled on their goals in the
     cost-to-go behind the distance bias and the fallback (`planners.push_cost`); ``team_patience``: a team
     without a new low of any agent's distance for that many steps plans as pibt-aside until an agent first
-    reaches its goal. A config's fields left None are resolved for one-shot MAPF (`ShieldConfig.resolved`).
+    reaches its goal; ``rescue_patience``: after that many steps without a new low of the agents' summed distance,
+    LaCAM* plans the configuration (``rescue_nodes``, ``rescue_refine_turns``) and the team follows the plan while
+    the state is the planned one (``rescues`` and ``rescue_steps`` count the plans found and the steps they moved).
+    A config's fields left None are resolved for one-shot MAPF (`ShieldConfig.resolved`).
     """
 
     def __init__(self, policy: RailgunPolicy, shield: ShieldConfig | None, sampling: SamplingConfig, seed: int = 0) -> None:
@@ -429,6 +444,8 @@ class Episode:
         self.state: _ShieldState | None = None
         self.last_step: ShieldStep | None = None
         self._push_prices: PushPrices | None = None  # push_cost: the settled agents' clocks
+        self.rescues = 0  # rescue plans found this episode (rescue_patience)
+        self.rescue_steps = 0  # steps whose actions came from a rescue plan
 
     def act(self, state, logits: np.ndarray | None = None) -> np.ndarray:
         """Per-agent actions ``(N,)`` int64 (``logits`` ``(5, H, W)``: this state's, precomputed)."""
@@ -470,7 +487,8 @@ class Episode:
             self.state = _ShieldState(goals=goals.copy(), best=dist_now.copy(), stall=np.zeros(len(goals), np.int64),
                                       no_swap_until=np.full(len(goals), -1, np.int64),
                                       hold_until=np.full(len(goals), -1, np.int64),
-                                      clock=s.t if s.t is not None else 0, arrived=dist_now == 0)
+                                      clock=s.t if s.t is not None else 0, arrived=dist_now == 0,
+                                      sum_best=int(dist_now.sum()))
         else:
             # an agent reached its goal if it stands on it, or (lifelong) if it was handed a new one
             st = self.state
@@ -478,6 +496,9 @@ class Episode:
             reached = (positions == goals).all(axis=1) | new_goal
             self.priorities = update_priorities(self.priorities, reached)
             st.team_idle = 0 if (new_goal | (dist_now < st.best)).any() else st.team_idle + 1
+            total = int(dist_now.sum())
+            st.sum_idle = 0 if new_goal.any() or total < st.sum_best else st.sum_idle + 1
+            st.sum_best = total if new_goal.any() else min(st.sum_best, total)
             # a first arrival: on the goal for the first time, or (lifelong) the goal reached and replaced
             arrived_before = st.arrived & ~new_goal
             first_arrival = new_goal | ((dist_now == 0) & ~arrived_before)
@@ -492,6 +513,17 @@ class Episode:
             st.goals = goals.copy()
             st.clock = s.t if s.t is not None else st.clock + 1  # states without a clock count one step per call
         st = self.state
+        if shield.rescue_patience > 0:
+            # the summed distance made no new low for rescue_patience steps: LaCAM* plans the configuration and
+            # the team follows the plan (a failed plan waits another rescue_patience steps)
+            if st.rescue is None and st.sum_idle >= shield.rescue_patience:
+                st.sum_idle = 0
+                self._start_rescue(s, positions, goals, shield)
+            if st.rescue is not None:
+                actions = self._follow_rescue(positions, goals)
+                if actions is not None:
+                    self.last_step.on_fallback = np.ones(len(positions), dtype=bool)
+                    return actions
         if shield.team_patience > 0 and (st.handed_off or st.team_idle >= shield.team_patience):
             # the team made no progress for team_patience steps: it plans as pibt-aside until an agent first
             # reaches its current goal (the per-agent rules above have had their turn)
@@ -537,6 +569,38 @@ class Episode:
         # removed (on_target="finish") are off the map: PIBT plans the others, the removed ones wait
         _, actions = pibt_step(s.obstacles, positions, prefs, self.priorities, goals=goals, distances=s.distances,
                                swap=swap_mask, nbr=nbr, aside=aside_mask, active=s.active)
+        return actions
+
+    def _start_rescue(self, s: AgentState, positions: np.ndarray, goals: np.ndarray, shield: ShieldConfig) -> bool:
+        """Plan the active agents' current configuration with LaCAM* within the rescue budget (seeded from the
+        episode's stream); True when a plan was found and stored. Duplicate goals (lifelong) get no plan."""
+        st = self.state
+        agents = np.arange(len(positions)) if s.active is None else np.flatnonzero(s.active)
+        if len(agents) == 0 or len(np.unique(s.goal_cells[agents])) < len(agents):
+            return False
+        instance = Instance(Grid(s.obstacles), positions[agents], goals[agents])
+        planner = LaCAM(refine_turns=shield.rescue_refine_turns, respect_episode_limit=False)
+        sol = planner.plan(instance, time_limit=RESCUE_TIME_LIMIT, seed=int(self.rng.integers(1 << 31)),
+                           node_limit=shield.rescue_nodes)
+        if not sol.solved:
+            return False
+        st.rescue, st.rescue_step, st.rescue_agents = sol.paths, 0, agents
+        self.rescues += 1
+        return True
+
+    def _follow_rescue(self, positions: np.ndarray, goals: np.ndarray) -> np.ndarray | None:
+        """The rescue plan's next actions ``(N,)`` (agents off the plan wait), or None (and the plan dropped) when
+        it is done or the state left it (other positions or goals than planned)."""
+        st = self.state
+        plan, k, agents = st.rescue, st.rescue_step, st.rescue_agents
+        if (k + 1 >= len(plan) or not np.array_equal(positions[agents], plan[k])
+                or not np.array_equal(goals[agents], plan[-1])):
+            st.rescue = st.rescue_agents = None
+            return None
+        actions = np.zeros(len(positions), dtype=np.int64)
+        actions[agents] = actions_from_moves(plan[k], plan[k + 1])
+        st.rescue_step = k + 1
+        self.rescue_steps += 1
         return actions
 
     def _swap_allowed(self, t: int, positions: np.ndarray, goals: np.ndarray, pause: int) -> np.ndarray:

@@ -30,10 +30,12 @@ SHIELDED_TEMPERATURE = 0.3
 """Softmax temperature of the shielded policy when none is given (chosen on the POGEMA dev sets, see the README)."""
 UNSHIELDED_TEMPERATURE = 1.0
 """Softmax temperature of the unshielded policy when none is given (the RAILGUN paper's sampling)."""
-RUN_DEFAULTS = {"distance_weight": (8.0, 2.0), "push_cost": (0.5, 0.0), "team_patience": (16, 0)}
+RUN_DEFAULTS = {"distance_weight": (8.0, 2.0), "push_cost": (0.5, 0.0), "team_patience": (16, 0),
+                "rescue_patience": (16, 0)}
 """The `ShieldConfig` fields whose default (None) depends on the kind of run: (one-shot MAPF, lifelong). Chosen on
 the POGEMA dev sets (docs/shield.md, "Defaults"): in lifelong runs distance weight 8 lowered the throughput, and the
-push prices with the team handoff lowered it by 0.02%, so lifelong runs keep the shield as it was before them."""
+push prices with the team handoff lowered it by 0.02%, so lifelong runs keep the shield as it was before them; the
+rescue plans (one-shot MAPF, chosen on the dev sets in 2026-12-24's session 19) plan to goals that do not change."""
 
 
 class SettingsError(ValueError):
@@ -59,8 +61,8 @@ class ShieldConfig:
     """The CS-PIBT shield: the policy's preferences go through PIBT, so the actions are collision-free.
 
     The defaults were chosen by measurement on the POGEMA dev sets (see the README); ``distance_weight``,
-    ``push_cost`` and ``team_patience`` None are resolved per kind of run (`resolved`, `RUN_DEFAULTS`: one-shot
-    MAPF unless told it is lifelong)."""
+    ``push_cost``, ``team_patience`` and ``rescue_patience`` None are resolved per kind of run (`resolved`,
+    `RUN_DEFAULTS`: one-shot MAPF unless told it is lifelong)."""
 
     patience: int = setting(2,
         "steps without a new low of an agent's distance to its goal before it follows PIBT's distance order "
@@ -102,6 +104,16 @@ class ShieldConfig:
         "pibt-aside (PIBT's distance orders with the swap and step-aside rules; no policy, push prices or rule "
         "switch) until an agent first reaches its current goal; 0: off; default: 16 in one-shot MAPF, off in "
         "lifelong runs", type=int)
+    rescue_patience: int | None = setting(None,
+        "steps without a new low of the agents' summed distance to their goals after which LaCAM* plans the "
+        "current configuration (within rescue_nodes and rescue_refine_turns) and the team follows that plan to "
+        "its goals; where it finds none the shield goes on and tries again after as many steps; 0: off; "
+        "default: 16 in one-shot MAPF, off in lifelong runs", type=int)
+    rescue_nodes: int = setting(20000,
+        "high-level nodes a rescue plan (rescue_patience) may expand at most; with the turn budget the plan does "
+        "not depend on the machine's speed")
+    rescue_refine_turns: int = setting(4,
+        "LaCAM* refinement turns of a rescue plan after its first solution (rescue_patience)")
 
     def __post_init__(self) -> None:
         _check_int(self, "patience", minimum=0)
@@ -118,6 +130,10 @@ class ShieldConfig:
         _check_int(self, "push_radius", minimum=1)
         if self.team_patience is not None:
             _check_int(self, "team_patience", minimum=0)
+        if self.rescue_patience is not None:
+            _check_int(self, "rescue_patience", minimum=0)
+        _check_int(self, "rescue_nodes", minimum=1)
+        _check_int(self, "rescue_refine_turns", minimum=0)
 
     def resolved(self, lifelong: bool = False) -> "ShieldConfig":
         """This config with the fields left None (`RUN_DEFAULTS`) filled in for a lifelong (``on_target="restart"``)

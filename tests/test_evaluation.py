@@ -252,6 +252,9 @@ def test_batched_policy_equals_plain_act(suite, checkpoint):
             while not sim.done:
                 sim.step(policy.act(sim, shield=shield_config if algo == "railgun-shield" else None, sampling=sampling))
             plain.append(strip(record(inst, algo, "mapf", sim, 0.0)))
+            if algo == "railgun-shield" and shield_config.resolved().rescue_patience > 0:  # (the lines count them)
+                ep = policy.current_episode
+                plain[-1].update(rescues=ep.rescues, rescue_steps=ep.rescue_steps)
         config = AlgoConfig(batch_size=3, precision="fp32", sampling=sampling, shield=shield_config)
         batched = [strip(r) for r in run_learned(insts, policy, algo, "mapf", config)]
         assert batched == plain

@@ -58,11 +58,12 @@ GUIDE = {"temperature": 1.0, "distance_weight": 2.0}
 
 def argmax_shield_rollout(policy: RailgunPolicy, inst: Instance, seed: int, aside: bool) -> np.ndarray | None:
     """The shielded rollout whose preferences a `PolicyGuide` gives: argmax orders, no patience, no swap pause,
-    no push prices, no team handoff. Returns its positions ``(T+1, N, 2)`` when it reaches all goals, else None."""
+    no push prices, no team handoff, no rescue plans. Returns its positions ``(T+1, N, 2)`` when it reaches all
+    goals, else None."""
     sim = Simulator(inst, collision_system="strict", on_target="nothing", max_episode_steps=inst.max_episode_steps)
     episode = policy.episode(shield=ShieldConfig(patience=0, swap_pause=0, step_aside=aside, swap=True,
                                                  distance_weight=GUIDE["distance_weight"], push_cost=0.0,
-                                                 team_patience=0),
+                                                 team_patience=0, rescue_patience=0),
                              sampling=SamplingConfig("argmax", GUIDE["temperature"]), seed=seed)
     traj = [sim.positions]
     while not sim.done:

@@ -229,7 +229,8 @@ def test_patience_moves_a_policy_that_never_moves(patience):
     pol = always_stay_policy()
     sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
     while not sim.done:
-        sim.step(pol.act(sim, shield=ShieldConfig(patience=0, team_patience=0), sampling=SamplingConfig("argmax")))
+        shield = ShieldConfig(patience=0, team_patience=0, rescue_patience=0)
+        sim.step(pol.act(sim, shield=shield, sampling=SamplingConfig("argmax")))
     assert sim.metrics()["CSR"] == 0.0 and (sim.positions == inst.starts).all()
     pol.reset()
     sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
@@ -328,8 +329,8 @@ def test_distance_weight_against_a_policy_that_stays(weight, moves):
     pol = always_stay_policy()
     sim = Simulator(inst, collision_system="strict", max_episode_steps=20)
     while not sim.done:
-        sim.step(pol.act(sim, shield=ShieldConfig(patience=0, distance_weight=weight, swap_pause=0, team_patience=0),
-                         sampling=SamplingConfig("argmax", temperature=1.0)))
+        shield = ShieldConfig(patience=0, distance_weight=weight, swap_pause=0, team_patience=0, rescue_patience=0)
+        sim.step(pol.act(sim, shield=shield, sampling=SamplingConfig("argmax", temperature=1.0)))
     m = sim.metrics()
     if moves:
         assert m["CSR"] == 1.0 and m["makespan"] == 5 and m["SoC"] == 10
@@ -365,20 +366,23 @@ def test_act_defaults_shielded_and_unshielded():
     shielded = pol.episode(shield=True)
     assert asdict(shielded.shield) == {"patience": 2, "fallback_hold": 16, "distance_weight": 8.0, "swap": True,
                                        "swap_pause": 2, "step_aside": True, "rule_switch": 16, "switch_fallback": True,
-                                       "push_cost": 0.5, "push_radius": 16, "team_patience": 16}
-    # distance weight, push prices and team handoff are resolved per kind of run: 8, 0.5 and 16 in one-shot MAPF,
-    # 2 and off in lifelong runs (the shield as before them); given ones stay
-    fields = lambda c: (c.distance_weight, c.push_cost, c.team_patience)  # noqa: E731
-    assert fields(ShieldConfig()) == (None, None, None)
-    assert fields(ShieldConfig().resolved(lifelong=True)) == (2.0, 0.0, 0)
-    assert fields(ShieldConfig(distance_weight=3.0, push_cost=1.0, team_patience=5).resolved(lifelong=True)) == (3.0, 1.0, 5)
+                                       "push_cost": 0.5, "push_radius": 16, "team_patience": 16,
+                                       "rescue_patience": 16, "rescue_nodes": 20000, "rescue_refine_turns": 4}
+    # distance weight, push prices, team handoff and rescue plans are resolved per kind of run: 8, 0.5, 16 and 16
+    # in one-shot MAPF, 2 and off in lifelong runs (the shield as before them); given ones stay
+    fields = lambda c: (c.distance_weight, c.push_cost, c.team_patience, c.rescue_patience)  # noqa: E731
+    assert fields(ShieldConfig()) == (None, None, None, None)
+    assert fields(ShieldConfig().resolved(lifelong=True)) == (2.0, 0.0, 0, 0)
+    given = ShieldConfig(distance_weight=3.0, push_cost=1.0, team_patience=5, rescue_patience=7)
+    assert fields(given.resolved(lifelong=True)) == (3.0, 1.0, 5, 7)
     assert asdict(shielded.sampling) == {"action_mode": "sample", "temperature": 0.3}
     # the paper's unshielded sampling, none of the shield's additions
     unshielded = pol.episode(shield=None)
     assert unshielded.shield is None and asdict(unshielded.sampling) == {"action_mode": "sample", "temperature": 1.0}
     assert asdict(ShieldConfig(patience=0, swap_pause=1, step_aside=False)) == {
         "patience": 0, "fallback_hold": 16, "distance_weight": None, "swap": True, "swap_pause": 1, "step_aside": False,
-        "rule_switch": 16, "switch_fallback": True, "push_cost": None, "push_radius": 16, "team_patience": None}
+        "rule_switch": 16, "switch_fallback": True, "push_cost": None, "push_radius": 16, "team_patience": None,
+        "rescue_patience": None, "rescue_nodes": 20000, "rescue_refine_turns": 4}
     assert asdict(pol.episode(shield=True, sampling=SamplingConfig("argmax", 0.5)).sampling) == {
         "action_mode": "argmax", "temperature": 0.5}
     for cls, bad in ((SamplingConfig, {"action_mode": "greedy"}), (SamplingConfig, {"temperature": 0.0}),
@@ -458,8 +462,9 @@ def test_step_aside_lets_an_agent_pass_one_that_stands_on_its_goal():
         sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
         trace = []
         while not sim.done:
-            sim.step(pol.act(sim, shield=ShieldConfig(patience=0, distance_weight=20.0, step_aside=aside, team_patience=0),
-                             sampling=SamplingConfig("argmax", temperature=1.0)))
+            shield = ShieldConfig(patience=0, distance_weight=20.0, step_aside=aside, team_patience=0,
+                                  rescue_patience=0)
+            sim.step(pol.act(sim, shield=shield, sampling=SamplingConfig("argmax", temperature=1.0)))
             trace.append(sim.positions[1].tolist())
         results[aside] = (sim.metrics(), trace)
     m, trace = results[True]

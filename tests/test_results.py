@@ -97,13 +97,16 @@ def test_stored_settings_are_the_configs_fields():
     assert shielded == {"algo_seed": 3, "checkpoint": "shipped", "precision": resolve_precision("auto"),
                         "action_mode": "sample", "temperature": 0.3, "patience": 5, "distance_weight": 8.0, "swap": True, "swap_pause": 2,
                         "step_aside": True, "rule_switch": 16, "fallback_hold": 16, "switch_fallback": True,
-                        "push_cost": 0.5, "push_radius": 16, "team_patience": 16}
-    # lifelong runs store their own resolved distance weight, and neither push prices nor team handoff (off there)
+                        "push_cost": 0.5, "push_radius": 16, "team_patience": 16, "rescue_patience": 16,
+                        "rescue_nodes": 20000, "rescue_refine_turns": 4}
+    # lifelong runs store their own resolved distance weight, and neither push prices, team handoff nor rescue
+    # plans (off there)
+    later = {"push_cost", "push_radius", "team_patience", "rescue_patience", "rescue_nodes", "rescue_refine_turns"}
     lifelong = config.run_settings("railgun-shield", mode="lmapf")
-    assert lifelong["distance_weight"] == 2.0 and not {"push_cost", "push_radius", "team_patience"} & set(lifelong)
-    # push prices and the team handoff are stored only when on (folders from before them stay comparable)
-    off = AlgoConfig(shield=ShieldConfig(push_cost=0.0, team_patience=0)).run_settings("railgun-shield")
-    assert not {"push_cost", "push_radius", "team_patience"} & set(off)
+    assert lifelong["distance_weight"] == 2.0 and not later & set(lifelong)
+    # push prices, the team handoff and rescue plans are stored only when on (older folders stay comparable)
+    off = AlgoConfig(shield=ShieldConfig(push_cost=0.0, team_patience=0, rescue_patience=0)).run_settings("railgun-shield")
+    assert not later & set(off)
     # unshielded: the paper's sampling and no shield settings
     assert config.run_settings("railgun") == {"algo_seed": 3, "checkpoint": "shipped",
                                               "precision": resolve_precision("auto"), "action_mode": "sample", "temperature": 1.0}

@@ -12,8 +12,10 @@ from stay_policy import always_stay_policy
 
 
 def _shield(team_patience: int) -> ShieldConfig:
-    # no distance bias, no progress fallback, no rule switch: the policy's "stay" rules unless the team is handed off
-    return ShieldConfig(patience=0, fallback_hold=0, distance_weight=0.0, rule_switch=0, team_patience=team_patience)
+    # no distance bias, no progress fallback, no rule switch, no rescue plans: the policy's "stay" rules unless the
+    # team is handed off
+    return ShieldConfig(patience=0, fallback_hold=0, distance_weight=0.0, rule_switch=0, team_patience=team_patience,
+                        rescue_patience=0)
 
 
 def _run(inst: Instance, shield: ShieldConfig, steps: int, **sim_kw) -> Simulator:

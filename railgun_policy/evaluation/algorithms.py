@@ -170,6 +170,8 @@ class AlgoConfig:
                     del out["push_cost"], out["push_radius"]
                 if shield.team_patience == 0:  # (likewise: folders from before the team handoff)
                     del out["team_patience"]
+                if shield.rescue_patience == 0:  # (likewise: folders from before the rescue plans)
+                    del out["rescue_patience"], out["rescue_nodes"], out["rescue_refine_turns"]
         if algorithm == "pibt-priced":
             priced = self.shield_in(mode)
             out.update(push_cost=priced.push_cost, push_radius=priced.push_radius)
@@ -395,6 +397,8 @@ def run_learned(instances: list[Instance], policy, algorithm: str, mode: str, co
     for ep in run_lockstep(policy, waiting, config.batch_size):
         inst = instances[ep.key]
         out[ep.key] = rec = record(inst, algorithm, mode, ep.sim, ep.seconds)
+        if shield is not None and shield.rescue_patience > 0:  # how much of the episode the rescue plans moved
+            rec.update(rescues=ep.episode.rescues, rescue_steps=ep.episode.rescue_steps)
         if on_paths is not None:
             on_paths(inst, rec, ep.trajectory())
     return out  # type: ignore[return-value]

@@ -91,9 +91,9 @@ class GroupConfig:
         self.shield()  # (validates push_cost, distance_weight and team_patience)
 
     def shield(self) -> ShieldConfig:
-        """The resolved shield of the rollouts."""
+        """The resolved shield of the rollouts, without rescue plans (their actions are LaCAM*'s, not the policy's)."""
         return ShieldConfig(push_cost=self.push_cost, distance_weight=self.distance_weight,
-                            team_patience=self.team_patience).resolved()
+                            team_patience=self.team_patience, rescue_patience=0).resolved()
 
 
 @dataclass

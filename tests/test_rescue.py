@@ -1,0 +1,97 @@
+"""The shield's rescue plans (``ShieldConfig.rescue_patience``): after K steps without a new low of the summed
+distance, LaCAM* plans the configuration and the team follows the plan. Hand-worked episodes under a policy that
+always stays, with the per-agent fallbacks and the team handoff off, so only a rescue can move anyone."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from railgun_env import Instance, Simulator, make_instance, parse_pogema_map
+from railgun_env.baselines import AgentState
+from railgun_env.distance import distance_store
+from railgun_policy.evaluation.algorithms import AlgoConfig
+from railgun_policy.settings import SamplingConfig, SettingsError, ShieldConfig
+from stay_policy import always_stay_policy
+
+
+def _shield(rescue_patience: int, **kw) -> ShieldConfig:
+    # no distance bias, no progress fallback, no rule switch, no team handoff: "stay" unless a rescue plan moves them
+    return ShieldConfig(patience=0, fallback_hold=0, distance_weight=0.0, rule_switch=0, team_patience=0,
+                        rescue_patience=rescue_patience, **kw)
+
+
+def _run(inst: Instance, shield: ShieldConfig, steps: int) -> tuple[Simulator, object]:
+    pol = always_stay_policy()
+    episode = pol.episode(shield=shield, sampling=SamplingConfig("argmax"))
+    sim = Simulator(inst, collision_system="strict", max_episode_steps=steps)
+    while not sim.done:
+        sim.step(episode.act(sim))
+    return sim, episode
+
+
+@pytest.mark.parametrize("p", [1, 4])
+def test_rescue_plan_is_followed_to_the_goals(p):
+    """Open 2x6 map: A 2 cells from its goal, B 4 cells, on separate rows. The summed distance (6) makes no new
+    low for p steps, so at step p LaCAM* plans both straight paths and the team follows them to the end: A arrives
+    at p + 2 and B at p + 4 (a plan dropped at A's arrival would leave B standing)."""
+    inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 0]], [[0, 2], [1, 4]])
+    sim, episode = _run(inst, _shield(p), steps=30)
+    m = sim.metrics()
+    assert m["CSR"] == 1.0
+    assert m["makespan"] == p + 4
+    assert m["SoC"] == (p + 2) + (p + 4)
+    assert episode.rescues == 1 and episode.rescue_steps == 4
+
+
+def test_without_rescue_the_team_stays():
+    inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 0]], [[0, 2], [1, 4]])
+    sim, episode = _run(inst, _shield(0), steps=30)
+    assert sim.metrics()["ISR"] == 0.0 and episode.rescues == 0
+
+
+def test_rescue_solves_a_corridor_swap():
+    """Two agents facing each other in a corridor with one side pocket must use the pocket to pass: the rescue's
+    plan does it (collision-free: the strict simulator raises on a vertex or edge conflict)."""
+    inst = Instance(parse_pogema_map(".....\n##.##"), [[0, 0], [0, 4]], [[0, 4], [0, 0]])
+    sim, episode = _run(inst, _shield(3), steps=40)
+    m = sim.metrics()
+    assert m["CSR"] == 1.0 and m["a_collisions"] == 0
+    # 3 idle steps, then at least the 4 moves each needs plus the detour into the pocket and back
+    assert m["makespan"] >= 3 + 4 + 2 and episode.rescues == 1
+
+
+def test_rescue_is_collision_free_in_a_crowd():
+    inst = make_instance("maze", num_agents=40, seed=3)
+    sim, episode = _run(inst, _shield(2), steps=256)
+    m = sim.metrics()
+    assert m["a_collisions"] == 0 and m["o_collisions"] == 0
+    assert m["CSR"] == 1.0 and episode.rescues >= 1
+
+
+def test_plan_is_dropped_when_the_state_leaves_it():
+    """After the rescue starts, a state other than the plan's next one ends the plan: the stay policy then waits."""
+    grid = parse_pogema_map("......\n......")
+    obstacles = grid.obstacles
+    w = obstacles.shape[1]
+    start = np.array([0 * w + 0, 1 * w + 0])
+    goals = np.array([0 * w + 2, 1 * w + 4])
+    store = distance_store(obstacles)
+    episode = always_stay_policy().episode(shield=_shield(2), sampling=SamplingConfig("argmax"))
+    for t in range(2):
+        assert episode.act(AgentState(obstacles, start, goals, None, store, t)).tolist() == [0, 0]
+    moving = episode.act(AgentState(obstacles, start, goals, None, store, 2))
+    assert (moving != 0).all() and episode.rescues == 1  # the plan's first step: both move right
+    # the agents did not move (as if the step had been refused): the plan is dropped, the policy's "stay" again
+    assert episode.act(AgentState(obstacles, start, goals, None, store, 3)).tolist() == [0, 0]
+    assert episode.state.rescue is None
+
+
+def test_rescue_settings_are_checked_and_stored_only_when_on():
+    for bad in ({"rescue_patience": -1}, {"rescue_nodes": 0}, {"rescue_refine_turns": -1}):
+        with pytest.raises(SettingsError, match=next(iter(bad))):
+            ShieldConfig(**bad)
+    on = AlgoConfig(shield=ShieldConfig(rescue_patience=8, rescue_nodes=500)).run_settings("railgun-shield")
+    assert (on["rescue_patience"], on["rescue_nodes"], on["rescue_refine_turns"]) == (8, 500, 4)
+    off = AlgoConfig(shield=ShieldConfig(rescue_patience=0)).run_settings("railgun-shield")
+    assert not {"rescue_patience", "rescue_nodes", "rescue_refine_turns"} & set(off)
