@@ -573,10 +573,11 @@ class Episode:
 
     def _start_rescue(self, s: AgentState, positions: np.ndarray, goals: np.ndarray, shield: ShieldConfig) -> bool:
         """Plan the active agents' current configuration with LaCAM* within the rescue budget (seeded from the
-        episode's stream); True when a plan was found and stored. Duplicate goals (lifelong) get no plan."""
+        episode's stream); True when a plan was found and stored. Duplicate goals (lifelong) and teams of more than
+        ``rescue_max_agents`` get no plan."""
         st = self.state
         agents = np.arange(len(positions)) if s.active is None else np.flatnonzero(s.active)
-        if len(agents) == 0 or len(np.unique(s.goal_cells[agents])) < len(agents):
+        if not 0 < len(agents) <= shield.rescue_max_agents or len(np.unique(s.goal_cells[agents])) < len(agents):
             return False
         instance = Instance(Grid(s.obstacles), positions[agents], goals[agents])
         planner = LaCAM(refine_turns=shield.rescue_refine_turns, respect_episode_limit=False)

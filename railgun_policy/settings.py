@@ -114,6 +114,9 @@ class ShieldConfig:
         "not depend on the machine's speed")
     rescue_refine_turns: int = setting(4,
         "LaCAM* refinement turns of a rescue plan after its first solution (rescue_patience)")
+    rescue_max_agents: int = setting(1024,
+        "teams of more active agents get no rescue plan (rescue_patience): LaCAM*'s time grows with the team "
+        "(on random maps about 0.3 s for 64 agents, 8 s for 2,000, and no first node within 10 s for 8,000)")
 
     def __post_init__(self) -> None:
         _check_int(self, "patience", minimum=0)
@@ -134,6 +137,7 @@ class ShieldConfig:
             _check_int(self, "rescue_patience", minimum=0)
         _check_int(self, "rescue_nodes", minimum=1)
         _check_int(self, "rescue_refine_turns", minimum=0)
+        _check_int(self, "rescue_max_agents", minimum=1)
 
     def resolved(self, lifelong: bool = False) -> "ShieldConfig":
         """This config with the fields left None (`RUN_DEFAULTS`) filled in for a lifelong (``on_target="restart"``)

@@ -367,7 +367,8 @@ def test_act_defaults_shielded_and_unshielded():
     assert asdict(shielded.shield) == {"patience": 2, "fallback_hold": 16, "distance_weight": 8.0, "swap": True,
                                        "swap_pause": 2, "step_aside": True, "rule_switch": 16, "switch_fallback": True,
                                        "push_cost": 0.5, "push_radius": 16, "team_patience": 16,
-                                       "rescue_patience": 16, "rescue_nodes": 20000, "rescue_refine_turns": 4}
+                                       "rescue_patience": 16, "rescue_nodes": 20000, "rescue_refine_turns": 4,
+                                       "rescue_max_agents": 1024}
     # distance weight, push prices, team handoff and rescue plans are resolved per kind of run: 8, 0.5, 16 and 16
     # in one-shot MAPF, 2 and off in lifelong runs (the shield as before them); given ones stay
     fields = lambda c: (c.distance_weight, c.push_cost, c.team_patience, c.rescue_patience)  # noqa: E731
@@ -382,7 +383,7 @@ def test_act_defaults_shielded_and_unshielded():
     assert asdict(ShieldConfig(patience=0, swap_pause=1, step_aside=False)) == {
         "patience": 0, "fallback_hold": 16, "distance_weight": None, "swap": True, "swap_pause": 1, "step_aside": False,
         "rule_switch": 16, "switch_fallback": True, "push_cost": None, "push_radius": 16, "team_patience": None,
-        "rescue_patience": None, "rescue_nodes": 20000, "rescue_refine_turns": 4}
+        "rescue_patience": None, "rescue_nodes": 20000, "rescue_refine_turns": 4, "rescue_max_agents": 1024}
     assert asdict(pol.episode(shield=True, sampling=SamplingConfig("argmax", 0.5)).sampling) == {
         "action_mode": "argmax", "temperature": 0.5}
     for cls, bad in ((SamplingConfig, {"action_mode": "greedy"}), (SamplingConfig, {"temperature": 0.0}),

@@ -44,6 +44,13 @@ def test_rescue_plan_is_followed_to_the_goals(p):
     assert episode.rescues == 1 and episode.rescue_steps == 4
 
 
+def test_no_rescue_for_teams_above_the_cap():
+    """``rescue_max_agents`` 1: the two agents get no plan, so nobody moves."""
+    inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 0]], [[0, 2], [1, 4]])
+    sim, episode = _run(inst, _shield(2, rescue_max_agents=1), steps=30)
+    assert sim.metrics()["ISR"] == 0.0 and episode.rescues == 0
+
+
 def test_without_rescue_the_team_stays():
     inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 0]], [[0, 2], [1, 4]])
     sim, episode = _run(inst, _shield(0), steps=30)
@@ -88,10 +95,11 @@ def test_plan_is_dropped_when_the_state_leaves_it():
 
 
 def test_rescue_settings_are_checked_and_stored_only_when_on():
-    for bad in ({"rescue_patience": -1}, {"rescue_nodes": 0}, {"rescue_refine_turns": -1}):
+    for bad in ({"rescue_patience": -1}, {"rescue_nodes": 0}, {"rescue_refine_turns": -1}, {"rescue_max_agents": 0}):
         with pytest.raises(SettingsError, match=next(iter(bad))):
             ShieldConfig(**bad)
     on = AlgoConfig(shield=ShieldConfig(rescue_patience=8, rescue_nodes=500)).run_settings("railgun-shield")
-    assert (on["rescue_patience"], on["rescue_nodes"], on["rescue_refine_turns"]) == (8, 500, 4)
+    stored = (on["rescue_patience"], on["rescue_nodes"], on["rescue_refine_turns"], on["rescue_max_agents"])
+    assert stored == (8, 500, 4, 1024)
     off = AlgoConfig(shield=ShieldConfig(rescue_patience=0)).run_settings("railgun-shield")
-    assert not {"rescue_patience", "rescue_nodes", "rescue_refine_turns"} & set(off)
+    assert not {"rescue_patience", "rescue_nodes", "rescue_refine_turns", "rescue_max_agents"} & set(off)

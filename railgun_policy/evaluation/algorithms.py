@@ -171,7 +171,7 @@ class AlgoConfig:
                 if shield.team_patience == 0:  # (likewise: folders from before the team handoff)
                     del out["team_patience"]
                 if shield.rescue_patience == 0:  # (likewise: folders from before the rescue plans)
-                    del out["rescue_patience"], out["rescue_nodes"], out["rescue_refine_turns"]
+                    del out["rescue_patience"], out["rescue_nodes"], out["rescue_refine_turns"], out["rescue_max_agents"]
         if algorithm == "pibt-priced":
             priced = self.shield_in(mode)
             out.update(push_cost=priced.push_cost, push_radius=priced.push_radius)
