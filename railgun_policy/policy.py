@@ -389,7 +389,7 @@ class _ShieldState:
     handed_off: bool = False  # the team plans as pibt-aside until a first arrival
     history: list = field(default_factory=list)
     history_t: int = -1
-    rescue: np.ndarray | None = None  # (T + 1, K, 2) the rescue plan's positions of the active agents (rescue_nodes)
+    rescue: np.ndarray | None = None  # (T + 1, K, 2) the rescue plan's positions of its agents (rescue_patience)
     rescue_step: int = 0  # the plan's index of the current positions
     rescue_agents: np.ndarray | None = None  # (K,) the agents the plan moves
 
