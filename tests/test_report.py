@@ -128,3 +128,26 @@ def test_two_checkpoints_share_one_report_only_under_different_names(tmp_path, c
     assert "| 8 | pibt | 2 | 1 | 1 | 120 | 40 |" in summary
     assert report.report_main(ap.parse_args(["--results", str(tmp_path / "none")])) == 2
     assert "no results" in capsys.readouterr().err
+
+
+def test_set_tables_show_the_share_of_rescued_runs(tmp_path):
+    """Runs whose lines count rescue plans (`rescues`, `rescue_steps`) get a "rescued runs" column: in the 8-agent
+    cell 2 of the 6 railgun-shield runs (2 instances x 3 seeds) had a plan move the team, so 1/3; lacam's lines
+    carry no counts ("–"). Sets without counts keep the old columns."""
+    recs = _own()
+    for r in recs:
+        if r["algorithm"] == "railgun-shield" and r["set"] == "01-random":
+            rescued = r["num_agents"] == 8 and r["algo_seed"] == 0
+            r.update(rescues=int(rescued), rescue_steps=5 if rescued else 0)
+    folder = _folder(tmp_path / "ev", recs)
+    write_report(folder, _published(tmp_path))
+    summary = (folder / "summary.md").read_text()
+    random_part = summary.split("### 01-random")[-1].split("### 03-warehouse")[0]
+    assert "| agents | algorithm | runs | CSR | ISR | SoC | makespan | ms/step | coll./agent-step | rescued runs |" in random_part
+    assert "| 8 | railgun-shield | 6 (3 seeds) | 1 ±0 | 1 ±0 | 110 ±10 | 40 ±0 |" in random_part
+    row8 = next(line for line in random_part.splitlines() if line.startswith("| 8 | railgun-shield |"))
+    row16 = next(line for line in random_part.splitlines() if line.startswith("| 16 | railgun-shield |"))
+    lacam8 = next(line for line in random_part.splitlines() if line.startswith("| 8 | lacam |"))
+    assert row8.endswith("| 0.333 |") and row16.endswith("| 0 |") and lacam8.endswith("| – |")
+    warehouse_part = summary.split("### 03-warehouse")[-1]
+    assert "rescued runs" not in warehouse_part

@@ -131,8 +131,9 @@ def _by_seed(recs: list[dict]) -> dict:
 
 def cell_stats(recs: list[dict]) -> dict:
     """Means of one (set, agent count, algorithm) cell: runs, CSR, ISR, SoC, makespan, avg_throughput,
-    runtime per step (ms), collisions per agent-step (None where the records lack the field); with runs of
-    several seeds also ``seeds`` and ``spread`` (half the range of the per-seed means of each metric)."""
+    runtime per step (ms), collisions per agent-step, ``rescued`` (the share of runs in which the shield's
+    rescue plans moved the team; None where the records lack the field); with runs of several seeds also
+    ``seeds`` and ``spread`` (half the range of the per-seed means of each metric)."""
     def col(rs, k):
         return _mean([float(r[k]) for r in rs if k in r])
     coll = [(r["a_collisions"] + r["o_collisions"]) / (_steps(r) * r["num_agents"]) for r in recs
@@ -140,7 +141,9 @@ def cell_stats(recs: list[dict]) -> dict:
     rps = [1000.0 * float(r["runtime"]) / _steps(r) for r in recs if "runtime" in r]
     metrics = ("CSR", "ISR", "SoC", "makespan", "avg_throughput")
     out = {"runs": len(recs), **{k: col(recs, k) for k in metrics}, "ms_per_step": _mean(rps),
-           "collisions": _mean(coll), "seeds": 1, "spread": {}}
+           "collisions": _mean(coll), "rescued": _mean([float(r["rescue_steps"] > 0) for r in recs
+                                                        if "rescue_steps" in r]),
+           "seeds": 1, "spread": {}}
     groups = _by_seed(recs)
     if len(groups) > 1:
         out["seeds"] = len(groups)
@@ -280,6 +283,10 @@ def summary_markdown(records: list[dict], scores: dict[str, dict], own: set[str]
             else:
                 head = ["agents", "algorithm", "runs", "throughput", "ms/step", "coll./agent-step"]
                 keys = ["runs", "avg_throughput", "ms_per_step", "collisions"]
+            if any("rescue_steps" in r for c in cells.values() for v in c.values() for r in v):
+                # how much a planner, not the policy, moved: the share of runs a rescue plan took over
+                head.append("rescued runs")
+                keys.append("rescued")
             lines.append("| " + " | ".join(head) + " |")
             lines.append("|---:|---|" + "---:|" * (len(head) - 2))
             for n in sorted(cells):
