@@ -116,6 +116,36 @@ def test_rollouts_of_a_crowd_keep_their_invariants(policy):
     assert any(not np.array_equal(a.positions, b.positions) for a in rolls for b in rolls if a is not b)
 
 
+def test_unshielded_rollouts_record_the_sampled_actions_and_learn_every_agent(policy):
+    inst = make_instance("random", 10, seed=4, height=10, width=10, density=0.1)
+    inst = Instance(inst.grid, inst.starts, inst.goals, max_episode_steps=40)
+    rolls = group_rollouts(policy, inst, rollouts=3, seed=2, shielded=False)
+    moved_by_choice = 0
+    for r in rolls:
+        T = len(r.positions) - 1
+        assert r.choices.shape == (T, 10) and r.learn.all() and not r.log_bias.any()
+        assert r.temperature == 1.0  # the unshielded default, the paper's sampling
+        step = r.positions[1:] - r.positions[:-1]
+        # soft collisions: an agent either makes its sampled move or stays where it was
+        made = (step == MOVES[r.choices]).all(axis=2)
+        stayed = (step == 0).all(axis=2)
+        assert (made | stayed).all()
+        moved_by_choice += int((made & (r.choices != 0)).sum())
+        # a move into an obstacle or off the map is never sampled
+        target = r.positions[:-1] + MOVES[r.choices]
+        inside = (target >= 0).all(axis=2) & (target[..., 0] < 10) & (target[..., 1] < 10)
+        assert inside.all() and not inst.grid.obstacles[target[..., 0], target[..., 1]].any()
+        assert r.soc == int(pogema_costs(r.positions, inst.goals).sum())
+    assert moved_by_choice > 0
+
+
+def test_both_alternates_shielded_and_unshielded_groups():
+    cfg = GroupConfig(out="o", rollout_shield="both")
+    assert [cfg.shielded(g) for g in range(4)] == [True, False, True, False]
+    assert not GroupConfig(out="o", rollout_shield="off").shielded(0)
+    assert GroupConfig(out="o").shielded(1)
+
+
 def test_training_instances_come_from_the_preset_and_are_reproducible():
     a = training_instance("tiny-mix", 1000, 3, 64)
     b = training_instance("tiny-mix", 1000, 3, 64)
@@ -127,7 +157,8 @@ def test_a_run_moves_the_weights_logs_and_resumes(policy, tmp_path):
     init = tmp_path / "init"
     policy.save(init)
     cfg = GroupConfig(out=str(tmp_path / "run"), init=str(init), preset="tiny-mix", rollouts=3, groups_per_update=2,
-                      states_per_update=24, updates=2, lr=1e-3, max_steps=32, save_every=1, agent_credit=0.5)
+                      states_per_update=24, updates=2, lr=1e-3, max_steps=32, save_every=1, agent_credit=0.5,
+                      rollout_shield="both")
     last = train_group(cfg, progress=False)
     start = RailgunPolicy.from_pretrained(init).model.state_dict()
     tuned = RailgunPolicy.from_pretrained(last).model.state_dict()
@@ -154,7 +185,7 @@ def test_a_corrupt_trainer_state_is_refused_by_name(policy, tmp_path):
 
 
 @pytest.mark.parametrize("field, value", [("rollouts", 1), ("updates", 0), ("lr", 0.0), ("anchor_weight", -1.0),
-                                         ("agent_credit", 1.5)])
+                                         ("agent_credit", 1.5), ("rollout_shield", "sometimes")])
 def test_bad_settings_are_refused_by_name(field, value):
     with pytest.raises(ValueError, match=field):
         GroupConfig(out="o", **{field: value})

@@ -1,8 +1,9 @@
-"""Group-relative policy-gradient fine-tuning through the shield (the engine of ``railgun finetune-group``).
+"""Group-relative policy-gradient fine-tuning, through the shield or without it (the engine of ``railgun
+finetune-group``).
 
 Each update draws instances from a dataset preset's generator (the maps and scenarios `railgun data generate`
 would make with ``--seed``: keep that seed apart from the training data's and the held-out sets'), runs K
-shielded episodes of each with the current weights in lock-step (`railgun_policy.lockstep.run_lockstep`, one
+episodes of each (shielded, unshielded or both: ``rollout_shield``) with the current weights in lock-step (`railgun_policy.lockstep.run_lockstep`, one
 batched U-Net pass per step) and scores each by its POGEMA sum of costs. A rollout's advantage is its group's
 mean SoC minus its own, over the group's standard deviation (the group-relative baseline of GRPO and MICPO); a
 group whose rollouts all cost the same teaches nothing and is skipped. With ``agent_credit`` c > 0 each agent's
@@ -16,6 +17,12 @@ logits at the shield's temperature plus the distance bias' log, illegal moves ma
 advantage. ``states_per_update`` states are drawn from the update's rollouts; the loss adds ``anchor_weight``
 times KL(initial weights || model) on the agent cells of those states (`railgun_policy.train.masked_kl`). The
 U-Net stays in evaluation mode (BatchNorm statistics frozen), as the rollouts ran it.
+
+Unshielded rollouts (``rollout_shield`` ``"off"``, or every other group with ``"both"``) are the RAILGUN paper's
+setting and MICPO's: every agent samples its action from the U-Net's softmax at the unshielded temperature (illegal
+moves masked) and POGEMA's soft collision system resolves conflicts. There every agent's sampled action is the
+policy's, on its goal too (stepping off a goal to let another agent pass is what an unshielded policy must learn),
+so each is a term of the gradient, with no distance bias.
 
 Resumable: ``OUT/last`` holds the weights and ``trainer.pt`` (optimizer state, update counter), written every
 ``save_every`` updates and at the end (each file atomically); ``OUT/log.csv`` gets one line per update.
@@ -39,10 +46,14 @@ from ..features import legal_action_mask
 from ..lockstep import RunningEpisode, run_lockstep
 from ..planners import pogema_costs
 from ..policy import RailgunPolicy, save_checkpoint
-from ..settings import SamplingConfig, ShieldConfig, add_arguments as add_settings_arguments, from_arguments, setting
+from ..settings import (SamplingConfig, ShieldConfig, add_arguments as add_settings_arguments, check_choices,
+                        from_arguments, setting)
 from ..train import _append_csv, load_anchor, load_trainer_state, masked_kl
 
-__all__ = ["GroupConfig", "GroupRollout", "add_arguments", "agent_advantages", "group_advantages", "group_rollouts", "main",
+ROLLOUT_SHIELDS = ("on", "off", "both")
+"""How ``railgun finetune-group``'s rollouts run: through the shield, unshielded, or every other group each way."""
+
+__all__ = ["ROLLOUT_SHIELDS", "GroupConfig", "GroupRollout", "add_arguments", "agent_advantages", "group_advantages", "group_rollouts", "main",
            "policy_gradient_loss", "train_group", "training_instance"]
 
 
@@ -56,7 +67,10 @@ class GroupConfig:
     preset: str = setting("mix", "dataset preset whose map generator and scenarios make the training instances")
     seed: int = setting(1000, "map seed of the training instances: keep it apart from the seeds of the training "
                               "data and of held-out sets")
-    rollouts: int = setting(8, "K: shielded rollouts per instance (one group)")
+    rollouts: int = setting(8, "K: rollouts per instance (one group)")
+    rollout_shield: str = setting("on", "rollouts through the shield (on), unshielded under POGEMA's soft "
+                                        "collisions, every agent's sampled action learned (off), or every other "
+                                        "group of an update each way (both)", choices=ROLLOUT_SHIELDS)
     groups_per_update: int = setting(2, "instances (groups) per update")
     states_per_update: int = setting(256, "rollout states the gradient step reads, drawn from the update's groups")
     updates: int = setting(100, "updates in all")
@@ -88,7 +102,12 @@ class GroupConfig:
             raise ValueError(f"lr must be > 0 and anchor_weight >= 0, got {self.lr} and {self.anchor_weight}")
         if not 0.0 <= self.agent_credit <= 1.0:
             raise ValueError(f"agent_credit must lie in [0, 1], got {self.agent_credit}")
+        check_choices(self)
         self.shield()  # (validates push_cost, distance_weight and team_patience)
+
+    def shielded(self, group: int) -> bool:
+        """Whether the update's ``group``-th group (0-based) rolls out through the shield."""
+        return self.rollout_shield == "on" or (self.rollout_shield == "both" and group % 2 == 0)
 
     def shield(self) -> ShieldConfig:
         """The resolved shield of the rollouts, without rescue plans (their actions are LaCAM*'s, not the policy's)."""
@@ -98,16 +117,18 @@ class GroupConfig:
 
 @dataclass
 class GroupRollout:
-    """One shielded rollout of a group: ``positions`` ``(T+1, N, 2)``, per step ``choices`` ``(T, N)`` (each
-    agent's first preference), ``log_bias`` ``(T, N, 5)`` and ``learn`` ``(T, N)`` bool (off its goal and not on
-    the progress fallback: the steps whose choice was the policy's), and its POGEMA ``costs`` ``(N,)`` per agent
-    (``soc`` their sum)."""
+    """One rollout of a group: ``positions`` ``(T+1, N, 2)``, per step ``choices`` ``(T, N)`` (shielded: each
+    agent's first preference; unshielded: its sampled action), ``log_bias`` ``(T, N, 5)`` and ``learn`` ``(T, N)``
+    bool (shielded: off its goal and not on the progress fallback; unshielded: every agent: the steps whose choice
+    was the policy's), its POGEMA ``costs`` ``(N,)`` per agent (``soc`` their sum) and the ``temperature`` the
+    choices were drawn at."""
 
     positions: np.ndarray
     choices: np.ndarray
     log_bias: np.ndarray
     learn: np.ndarray
     costs: np.ndarray
+    temperature: float = SamplingConfig().resolved(True).temperature
 
     @property
     def soc(self) -> int:
@@ -128,14 +149,33 @@ def training_instance(preset_name: str, seed: int, index: int, max_steps: int) -
     return Instance(grid, starts, goals, name=grid.name, seed=inst_seed, max_episode_steps=max_steps)
 
 
+class _ActionRecorder:
+    """An unshielded policy `Episode` that keeps the actions of its last step (``last_actions``)."""
+
+    def __init__(self, episode) -> None:
+        self.episode = episode
+        self.last_actions: np.ndarray | None = None
+
+    def act(self, state, logits: np.ndarray | None = None) -> np.ndarray:
+        self.last_actions = self.episode.act(state, logits)
+        return self.last_actions
+
+
 def group_rollouts(policy: RailgunPolicy, instance: Instance, rollouts: int, seed: int,
-                   shield: ShieldConfig | None = None) -> list[GroupRollout]:
-    """``rollouts`` shielded episodes of ``instance`` (sampling seeds from ``(seed, k)``) in lock-step, with what
-    the policy chose at each step."""
+                   shield: ShieldConfig | None = None, shielded: bool = True) -> list[GroupRollout]:
+    """``rollouts`` episodes of ``instance`` (sampling seeds from ``(seed, k)``) in lock-step, with what the policy
+    chose at each step: through ``shield`` (None: its defaults), or with ``shielded=False`` unshielded (the
+    policy's sampled actions under POGEMA's soft collisions)."""
     shield = shield or ShieldConfig()
+    sampling = SamplingConfig().resolved(shielded)
     steps: dict[int, list] = {k: [] for k in range(rollouts)}
+    no_bias = np.zeros((instance.num_agents, 5))
+    every_agent = np.ones(instance.num_agents, dtype=bool)
 
     def keep(ep: RunningEpisode) -> None:
+        if not shielded:
+            steps[ep.key].append((ep.episode.last_actions.copy(), no_bias, every_agent))
+            return
         last = ep.episode.last_step
         on_goal = (ep.positions[-2] == instance.goals).all(axis=1)  # the state the step was chosen in
         steps[ep.key].append((last.first_choice, last.log_bias, ~on_goal & ~last.on_fallback))
@@ -144,13 +184,17 @@ def group_rollouts(policy: RailgunPolicy, instance: Instance, rollouts: int, see
         sim = Simulator(instance, collision_system="soft", on_target="nothing",
                         max_episode_steps=instance.max_episode_steps)
         seed_k = int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
-        return RunningEpisode(k, sim, policy.episode(shield=shield, seed=seed_k), record=True)
+        if shielded:
+            return RunningEpisode(k, sim, policy.episode(shield=shield, seed=seed_k), record=True)
+        return RunningEpisode(k, sim, _ActionRecorder(policy.episode(shield=None, sampling=sampling, seed=seed_k)),
+                              record=True)
 
     out: dict[int, GroupRollout] = {}
     for ep in run_lockstep(policy, (episode(k) for k in range(rollouts)), on_step=keep):
         choices, bias, learn = (np.stack(x) for x in zip(*steps[ep.key]))
         positions = ep.trajectory()
-        out[ep.key] = GroupRollout(positions, choices, bias, learn, pogema_costs(positions, instance.goals))
+        out[ep.key] = GroupRollout(positions, choices, bias, learn, pogema_costs(positions, instance.goals),
+                                   sampling.temperature)
     return [out[k] for k in range(rollouts)]
 
 
@@ -190,8 +234,7 @@ def _save(out: Path, policy: RailgunPolicy, optimizer, update: int, cfg: GroupCo
                                                                       "update": update}, tmp))
 
 
-def _gradient_step(policy: RailgunPolicy, anchor, groups: list, cfg: GroupConfig, rng: np.random.Generator,
-                   temperature: float) -> dict:
+def _gradient_step(policy: RailgunPolicy, anchor, groups: list, cfg: GroupConfig, rng: np.random.Generator) -> dict:
     """One AdamW step's gradient from the states of ``groups`` (``(instance, rollouts, (K, N) advantages)``)."""
     candidates = [(g, k, int(t)) for g, (_, rolls, adv) in enumerate(groups) for k, r in enumerate(rolls)
                   if adv[k].any() for t in np.flatnonzero(r.learn.any(axis=1))]
@@ -223,7 +266,7 @@ def _gradient_step(policy: RailgunPolicy, anchor, groups: list, cfg: GroupConfig
                 agent_logits, torch.from_numpy(np.concatenate([rolls[k].choices[t] for k, t in part])).to(device),
                 torch.from_numpy(np.concatenate([rolls[k].log_bias[t] for k, t in part])).float().to(device),
                 torch.from_numpy(np.concatenate([legal_action_mask(obstacles, rolls[k].positions[t]) for k, t in part])).to(device),
-                torch.from_numpy(weights).float().to(device), temperature) / max(terms, 1)
+                torch.from_numpy(weights).float().to(device), rolls[0].temperature) / max(terms, 1)
             loss = pg
             if anchor is not None and cfg.anchor_weight > 0:
                 with torch.no_grad():
@@ -265,12 +308,12 @@ def train_group(cfg: GroupConfig, device: str = "cpu", progress: bool = True) ->
             index = update * cfg.groups_per_update + g
             inst = training_instance(cfg.preset, cfg.seed, index, cfg.max_steps)
             with torch.no_grad():
-                rolls = group_rollouts(policy, inst, cfg.rollouts, seed=cfg.seed * 1_000_003 + index, shield=shield)
+                rolls = group_rollouts(policy, inst, cfg.rollouts, seed=cfg.seed * 1_000_003 + index, shield=shield,
+                                       shielded=cfg.shielded(g))
             groups.append((inst, rolls, agent_advantages(np.stack([r.costs for r in rolls]), cfg.agent_credit)))
         t_roll = time.perf_counter() - t0
         optimizer.zero_grad(set_to_none=True)
-        stats = _gradient_step(policy, anchor, groups, cfg, np.random.default_rng([cfg.seed, update]),
-                               SamplingConfig().resolved(True).temperature)
+        stats = _gradient_step(policy, anchor, groups, cfg, np.random.default_rng([cfg.seed, update]))
         if stats["states"]:
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             optimizer.step()
