@@ -3,12 +3,13 @@ finetune-group``).
 
 Each update draws instances from a dataset preset's generator (the maps and scenarios `railgun data generate`
 would make with ``--seed``: keep that seed apart from the training data's and the held-out sets'), runs K
-episodes of each (shielded, unshielded or both: ``rollout_shield``) with the current weights in lock-step (`railgun_policy.lockstep.run_lockstep`, one
-batched U-Net pass per step) and scores each by its POGEMA sum of costs. A rollout's advantage is its group's
-mean SoC minus its own, over the group's standard deviation (the group-relative baseline of GRPO and MICPO); a
-group whose rollouts all cost the same teaches nothing and is skipped. With ``agent_credit`` c > 0 each agent's
-advantage is (1 - c) times its rollout's plus c times its own: its mean cost over the group minus its cost in
-this rollout, over its spread (one team scalar over a hundred agents says little about any one of them).
+episodes of each (shielded, unshielded or both: ``rollout_shield``) with the current weights in lock-step
+(`railgun_policy.lockstep.run_lockstep`, one batched U-Net pass per step) and scores each by its POGEMA sum of
+costs. A rollout's advantage is its group's mean SoC minus its own, over the group's standard deviation (the
+group-relative baseline of GRPO and MICPO); a group whose rollouts all cost the same teaches nothing and is
+skipped. With ``agent_credit`` c > 0 each agent's advantage is (1 - c) times its rollout's plus c times its own:
+its mean cost over the group minus its cost in this rollout, over its spread (one team scalar over a hundred
+agents says little about any one of them).
 
 The gradient is REINFORCE on what the policy chose inside the shield: for every agent off its goal that the
 progress fallback left to the policy, the log-probability of the head of its preference order
@@ -53,8 +54,8 @@ from ..train import _append_csv, load_anchor, load_trainer_state, masked_kl
 ROLLOUT_SHIELDS = ("on", "off", "both")
 """How ``railgun finetune-group``'s rollouts run: through the shield, unshielded, or every other group each way."""
 
-__all__ = ["ROLLOUT_SHIELDS", "GroupConfig", "GroupRollout", "add_arguments", "agent_advantages", "group_advantages", "group_rollouts", "main",
-           "policy_gradient_loss", "train_group", "training_instance"]
+__all__ = ["ROLLOUT_SHIELDS", "GroupConfig", "GroupRollout", "add_arguments", "agent_advantages", "group_advantages",
+           "group_rollouts", "main", "policy_gradient_loss", "train_group", "training_instance"]
 
 
 @dataclass(frozen=True)
