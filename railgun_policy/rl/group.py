@@ -185,10 +185,8 @@ def group_rollouts(policy: RailgunPolicy, instance: Instance, rollouts: int, see
         sim = Simulator(instance, collision_system="soft", on_target="nothing",
                         max_episode_steps=instance.max_episode_steps)
         seed_k = int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
-        if shielded:
-            return RunningEpisode(k, sim, policy.episode(shield=shield, seed=seed_k), record=True)
-        return RunningEpisode(k, sim, _ActionRecorder(policy.episode(shield=None, sampling=sampling, seed=seed_k)),
-                              record=True)
+        run = policy.episode(shield=shield if shielded else None, sampling=sampling, seed=seed_k)
+        return RunningEpisode(k, sim, run if shielded else _ActionRecorder(run), record=True)
 
     out: dict[int, GroupRollout] = {}
     for ep in run_lockstep(policy, (episode(k) for k in range(rollouts)), on_step=keep):
