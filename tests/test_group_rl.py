@@ -139,6 +139,48 @@ def test_unshielded_rollouts_record_the_sampled_actions_and_learn_every_agent(po
     assert moved_by_choice > 0
 
 
+def test_lifelong_rollouts_count_the_goals_each_agent_reached_and_record_its_goals(policy):
+    inst = training_instance("tiny-lifelong", 1000, 2, 40)
+    assert inst.goal_sequences is not None and inst.max_episode_steps == 40
+    rolls = group_rollouts(policy, inst, rollouts=3, seed=1)
+    reached_any = 0
+    for r in rolls:
+        T = len(r.positions) - 1
+        assert T == 40 and r.goals.shape == r.positions.shape
+        np.testing.assert_array_equal(r.goals[0], inst.goals)
+        assert r.temperature == 0.3  # the shield's temperature (a lifelong evaluation's argmax is not sampled)
+        for i in range(inst.num_agents):
+            # POGEMA's lifelong rule by hand: a goal is reached when the agent stands on the goal it had before
+            # the step, and then its next goal in its stream is its goal
+            hits = [t for t in range(T) if (r.positions[t + 1, i] == r.goals[t, i]).all()]
+            assert r.costs[i] == -len(hits)
+            for j, t in enumerate(hits):
+                np.testing.assert_array_equal(r.goals[t + 1, i], inst.goal_sequences[i][j + 1])
+            unchanged = [t for t in range(T) if t not in hits]
+            assert all((r.goals[t + 1, i] == r.goals[t, i]).all() for t in unchanged)
+            reached_any += len(hits)
+        on_goal = (r.positions[:-1] == r.goals[:-1]).all(axis=2)
+        assert not (r.learn & on_goal).any()
+    assert reached_any > 0
+    # sampled preferences: the seeded rollouts of one instance do not all coincide (argmax ones would)
+    assert any(not np.array_equal(a.positions, b.positions) for a in rolls for b in rolls if a is not b)
+
+
+def test_a_lifelong_run_scores_throughput_and_uses_the_lifelong_shield(policy, tmp_path):
+    cfg = GroupConfig(out=str(tmp_path / "run"), init="x", preset="tiny-lifelong", push_cost=None)
+    assert cfg.lifelong and not GroupConfig(out="o", preset="tiny-mix").lifelong
+    assert cfg.shield() == ShieldConfig(rescue_patience=0).resolved(lifelong=True)
+    init = tmp_path / "init"
+    policy.save(init)
+    cfg = GroupConfig(out=str(tmp_path / "run"), init=str(init), preset="tiny-lifelong", rollouts=2,
+                      groups_per_update=1, states_per_update=16, updates=1, lr=1e-3, max_steps=24)
+    train_group(cfg, progress=False)
+    with open(tmp_path / "run" / "log.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 1 and "soc_over_lb" not in rows[0]
+    assert 0.0 <= float(rows[0]["throughput"]) <= training_instance("tiny-lifelong", 1000, 0, 24).num_agents
+
+
 def test_both_alternates_shielded_and_unshielded_groups():
     cfg = GroupConfig(out="o", rollout_shield="both")
     assert [cfg.shielded(g) for g in range(4)] == [True, False, True, False]

@@ -25,6 +25,13 @@ moves masked) and POGEMA's soft collision system resolves conflicts. There every
 policy's, on its goal too (stepping off a goal to let another agent pass is what an unshielded policy must learn),
 so each is a term of the gradient, with no distance bias.
 
+Lifelong (a preset of ``mode="lifelong"``, e.g. ``lifelong-lns``): the instances are that preset's lifelong
+episodes (`railgun_policy.data.lifelong.lifelong_instance`: its goal streams) and the rollouts run under POGEMA's
+lifelong rule (``on_target="restart"``) with the shield's lifelong settings, sampling at the shield's
+temperature (a lifelong evaluation's argmax would make every rollout of a group alike). The score is throughput:
+an agent's cost is minus the goals it reached, so a rollout's advantage is its goals against its group's mean
+and an agent's own credit its goals against its mean; the gradient reads each state with the goals it had.
+
 Resumable: ``OUT/last`` holds the weights and ``trainer.pt`` (optimizer state, update counter), written every
 ``save_every`` updates and at the end (each file atomically); ``OUT/log.csv`` gets one line per update.
 """
@@ -65,7 +72,8 @@ class GroupConfig:
 
     out: str = setting(help="run folder (created; an unfinished run is resumed from OUT/last)")
     init: str = setting("shipped", "checkpoint to start from; also the KL anchor")
-    preset: str = setting("mix", "dataset preset whose map generator and scenarios make the training instances")
+    preset: str = setting("mix", "dataset preset whose map generator and scenarios make the training instances "
+                                 "(a lifelong preset, e.g. lifelong-lns: lifelong episodes scored by throughput)")
     seed: int = setting(1000, "map seed of the training instances: keep it apart from the seeds of the training "
                               "data and of held-out sets")
     rollouts: int = setting(8, "K: rollouts per instance (one group)")
@@ -104,16 +112,24 @@ class GroupConfig:
         if not 0.0 <= self.agent_credit <= 1.0:
             raise ValueError(f"agent_credit must lie in [0, 1], got {self.agent_credit}")
         check_choices(self)
-        self.shield()  # (validates push_cost, distance_weight and team_patience)
+        self.shield()  # (validates the preset's name, push_cost, distance_weight and team_patience)
 
     def shielded(self, group: int) -> bool:
         """Whether the update's ``group``-th group (0-based) rolls out through the shield."""
         return self.rollout_shield == "on" or (self.rollout_shield == "both" and group % 2 == 0)
 
+    @property
+    def lifelong(self) -> bool:
+        """Whether the preset makes lifelong episodes (scored by throughput)."""
+        from ..data.presets import get_preset
+
+        return get_preset(self.preset).mode == "lifelong"
+
     def shield(self) -> ShieldConfig:
-        """The resolved shield of the rollouts, without rescue plans (their actions are LaCAM*'s, not the policy's)."""
+        """The resolved shield of the rollouts (lifelong settings for a lifelong preset), without rescue plans
+        (their actions are LaCAM*'s, not the policy's)."""
         return ShieldConfig(push_cost=self.push_cost, distance_weight=self.distance_weight,
-                            team_patience=self.team_patience, rescue_patience=0).resolved()
+                            team_patience=self.team_patience, rescue_patience=0).resolved(lifelong=self.lifelong)
 
 
 @dataclass
@@ -121,8 +137,9 @@ class GroupRollout:
     """One rollout of a group: ``positions`` ``(T+1, N, 2)``, per step ``choices`` ``(T, N)`` (shielded: each
     agent's first preference; unshielded: its sampled action), ``log_bias`` ``(T, N, 5)`` and ``learn`` ``(T, N)``
     bool (shielded: off its goal and not on the progress fallback; unshielded: every agent: the steps whose choice
-    was the policy's), its POGEMA ``costs`` ``(N,)`` per agent (``soc`` their sum) and the ``temperature`` the
-    choices were drawn at."""
+    was the policy's), ``costs`` ``(N,)`` per agent (one-shot: its POGEMA cost, ``soc`` their sum; lifelong: minus
+    the goals it reached), the ``temperature`` the choices were drawn at and, lifelong, the ``goals`` ``(T+1, N,
+    2)`` of each state (None: the instance's goals throughout)."""
 
     positions: np.ndarray
     choices: np.ndarray
@@ -130,22 +147,30 @@ class GroupRollout:
     learn: np.ndarray
     costs: np.ndarray
     temperature: float = SamplingConfig().resolved(True).temperature
+    goals: np.ndarray | None = None
 
     @property
     def soc(self) -> int:
         return int(self.costs.sum())
 
+    def goals_at(self, t: int, instance: Instance) -> np.ndarray:
+        """``(N, 2)`` goals of state ``t``."""
+        return instance.goals if self.goals is None else self.goals[t]
+
 
 def training_instance(preset_name: str, seed: int, index: int, max_steps: int) -> Instance:
     """The ``index``-th training instance: map ``index`` of the preset at ``seed``, one of its scenarios
-    (drawn from ``(seed, index)``)."""
-    from ..data.generate import map_for, scenario_seeds
+    (drawn from ``(seed, index)``); for a lifelong preset a lifelong instance with its goal streams."""
+    from ..data.generate import map_for, map_kind_of, scenario_seeds
+    from ..data.lifelong import lifelong_instance
     from ..data.presets import get_preset
 
     preset = get_preset(preset_name)
     grid = map_for(preset, index, seed)
     scenarios = scenario_seeds(preset, index, seed, grid)
     agents, inst_seed = scenarios[int(np.random.default_rng([seed, index, 7]).integers(len(scenarios)))]
+    if preset.mode == "lifelong":
+        return lifelong_instance(grid, map_kind_of(preset, index, seed), agents, inst_seed, max_steps)
     starts, goals = sample_starts_goals(grid, agents, np.random.default_rng(inst_seed))
     return Instance(grid, starts, goals, name=grid.name, seed=inst_seed, max_episode_steps=max_steps)
 
@@ -166,23 +191,29 @@ def group_rollouts(policy: RailgunPolicy, instance: Instance, rollouts: int, see
                    shield: ShieldConfig | None = None, shielded: bool = True) -> list[GroupRollout]:
     """``rollouts`` episodes of ``instance`` (sampling seeds from ``(seed, k)``) in lock-step, with what the policy
     chose at each step: through ``shield`` (None: its defaults), or with ``shielded=False`` unshielded (the
-    policy's sampled actions under POGEMA's soft collisions)."""
-    shield = shield or ShieldConfig()
-    sampling = SamplingConfig().resolved(shielded)
+    policy's sampled actions under POGEMA's soft collisions). A lifelong ``instance`` (with goal streams) runs
+    under the lifelong rule with the shield's lifelong settings and sampled choices, and is scored by the goals
+    each agent reached (see `GroupRollout`)."""
+    lifelong = instance.goal_sequences is not None
+    shield = (shield or ShieldConfig()).resolved(lifelong=lifelong)
+    sampling = SamplingConfig(action_mode="sample").resolved(shielded, lifelong=lifelong)
     steps: dict[int, list] = {k: [] for k in range(rollouts)}
+    goals_seen: dict[int, list] = {k: [instance.goals.copy()] for k in range(rollouts)}
     no_bias = np.zeros((instance.num_agents, 5))
     every_agent = np.ones(instance.num_agents, dtype=bool)
 
     def keep(ep: RunningEpisode) -> None:
+        before = goals_seen[ep.key][-1]  # the goals of the state the step was chosen in
+        goals_seen[ep.key].append(ep.sim.goals.copy())
         if not shielded:
             steps[ep.key].append((ep.episode.last_actions.copy(), no_bias, every_agent))
             return
         last = ep.episode.last_step
-        on_goal = (ep.positions[-2] == instance.goals).all(axis=1)  # the state the step was chosen in
+        on_goal = (ep.positions[-2] == before).all(axis=1)
         steps[ep.key].append((last.first_choice, last.log_bias, ~on_goal & ~last.on_fallback))
 
     def episode(k: int) -> RunningEpisode:
-        sim = Simulator(instance, collision_system="soft", on_target="nothing",
+        sim = Simulator(instance, collision_system="soft", on_target="restart" if lifelong else "nothing",
                         max_episode_steps=instance.max_episode_steps)
         seed_k = int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
         run = policy.episode(shield=shield if shielded else None, sampling=sampling, seed=seed_k)
@@ -192,8 +223,13 @@ def group_rollouts(policy: RailgunPolicy, instance: Instance, rollouts: int, see
     for ep in run_lockstep(policy, (episode(k) for k in range(rollouts)), on_step=keep):
         choices, bias, learn = (np.stack(x) for x in zip(*steps[ep.key]))
         positions = ep.trajectory()
-        out[ep.key] = GroupRollout(positions, choices, bias, learn, pogema_costs(positions, instance.goals),
-                                   sampling.temperature)
+        if lifelong:
+            goals = np.stack(goals_seen[ep.key]).astype(np.int64)
+            reached = (positions[1:] == goals[:-1]).all(axis=2).sum(axis=0)  # POGEMA's lifelong count
+            out[ep.key] = GroupRollout(positions, choices, bias, learn, -reached, sampling.temperature, goals)
+        else:
+            out[ep.key] = GroupRollout(positions, choices, bias, learn, pogema_costs(positions, instance.goals),
+                                       sampling.temperature)
     return [out[k] for k in range(rollouts)]
 
 
@@ -250,10 +286,11 @@ def _gradient_step(policy: RailgunPolicy, anchor, groups: list, cfg: GroupConfig
         by_group.setdefault(g, []).append((k, t))
     for g, items in by_group.items():
         inst, rolls, adv = groups[g]
-        obstacles, goals = inst.grid.obstacles, inst.goals
+        obstacles = inst.grid.obstacles
         for lo in range(0, len(items), cfg.chunk):
             part = items[lo:lo + cfg.chunk]
-            feats = [policy.feature_set.build(obstacles, rolls[k].positions[t], goals, inst.distances) for k, t in part]
+            feats = [policy.feature_set.build(obstacles, rolls[k].positions[t], rolls[k].goals_at(t, inst),
+                                              inst.distances) for k, t in part]
             x = torch.from_numpy(policy.padded_batch(feats)).to(device)
             out = policy.model(x)
             batch = torch.from_numpy(np.repeat(np.arange(len(part)), inst.num_agents)).to(device)
@@ -296,6 +333,7 @@ def train_group(cfg: GroupConfig, device: str = "cpu", progress: bool = True) ->
         start = int(state["update"])
         _trim_log(out / "log.csv", start)  # lines of updates after the last save are redone
     shield = cfg.shield()
+    lifelong = cfg.lifelong
     t_start = time.perf_counter()
     update = start
     for update in range(start, cfg.updates):
@@ -316,10 +354,16 @@ def train_group(cfg: GroupConfig, device: str = "cpu", progress: bool = True) ->
         if stats["states"]:
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             optimizer.step()
-        socs = [np.mean([r.soc for r in rolls]) / inst.lower_bound_soc() for inst, rolls, _ in groups]
-        spread = [np.std([r.soc for r in rolls]) / max(np.mean([r.soc for r in rolls]), 1) for _, rolls, _ in groups]
-        row = {"update": update + 1, "soc_over_lb": round(float(np.mean(socs)), 4),
-               "soc_spread": round(float(np.mean(spread)), 4), "states": stats["states"],
+        if lifelong:
+            goals = [np.mean([-r.soc for r in rolls]) for _, rolls, _ in groups]
+            spread = [np.std([r.soc for r in rolls]) / max(abs(np.mean([r.soc for r in rolls])), 1) for _, rolls, _ in groups]
+            score = {"throughput": round(float(np.mean(goals)) / cfg.max_steps, 4),
+                     "throughput_spread": round(float(np.mean(spread)), 4)}
+        else:
+            socs = [np.mean([r.soc for r in rolls]) / inst.lower_bound_soc() for inst, rolls, _ in groups]
+            spread = [np.std([r.soc for r in rolls]) / max(np.mean([r.soc for r in rolls]), 1) for _, rolls, _ in groups]
+            score = {"soc_over_lb": round(float(np.mean(socs)), 4), "soc_spread": round(float(np.mean(spread)), 4)}
+        row = {"update": update + 1, **score, "states": stats["states"],
                "pg_loss": round(stats.get("pg_loss", 0.0), 5), "anchor_kl": round(stats.get("anchor_kl", 0.0), 5),
                "rollout_s": round(t_roll, 1), "step_s": round(time.perf_counter() - t0 - t_roll, 1)}
         _append_csv(out / "log.csv", row)
