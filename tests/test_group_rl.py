@@ -227,7 +227,8 @@ def test_a_corrupt_trainer_state_is_refused_by_name(policy, tmp_path):
 
 
 @pytest.mark.parametrize("field, value", [("rollouts", 1), ("updates", 0), ("lr", 0.0), ("anchor_weight", -1.0),
-                                         ("agent_credit", 1.5), ("rollout_shield", "sometimes")])
+                                         ("agent_credit", 1.5), ("rollout_shield", "sometimes"),
+                                         ("preset", "no-such-preset")])
 def test_bad_settings_are_refused_by_name(field, value):
     with pytest.raises(ValueError, match=field):
         GroupConfig(out="o", **{field: value})

@@ -50,6 +50,7 @@ from railgun_env import Instance, Simulator
 from railgun_env.files import atomic_write, atomic_write_text
 from railgun_env.generators import sample_starts_goals
 
+from ..data.presets import PRESETS, get_preset
 from ..features import legal_action_mask
 from ..lockstep import RunningEpisode, run_lockstep
 from ..planners import pogema_costs
@@ -73,7 +74,8 @@ class GroupConfig:
     out: str = setting(help="run folder (created; an unfinished run is resumed from OUT/last)")
     init: str = setting("shipped", "checkpoint to start from; also the KL anchor")
     preset: str = setting("mix", "dataset preset whose map generator and scenarios make the training instances "
-                                 "(a lifelong preset, e.g. lifelong-lns: lifelong episodes scored by throughput)")
+                                 "(a lifelong preset, e.g. lifelong-lns: lifelong episodes scored by throughput)",
+                          choices=tuple(sorted(PRESETS)))
     seed: int = setting(1000, "map seed of the training instances: keep it apart from the seeds of the training "
                               "data and of held-out sets")
     rollouts: int = setting(8, "K: rollouts per instance (one group)")
@@ -111,8 +113,8 @@ class GroupConfig:
             raise ValueError(f"lr must be > 0 and anchor_weight >= 0, got {self.lr} and {self.anchor_weight}")
         if not 0.0 <= self.agent_credit <= 1.0:
             raise ValueError(f"agent_credit must lie in [0, 1], got {self.agent_credit}")
-        check_choices(self)
-        self.shield()  # (validates the preset's name, push_cost, distance_weight and team_patience)
+        check_choices(self)  # (the dataset preset's name among them)
+        self.shield()  # (validates push_cost, distance_weight and team_patience)
 
     def shielded(self, group: int) -> bool:
         """Whether the update's ``group``-th group (0-based) rolls out through the shield."""
@@ -121,8 +123,6 @@ class GroupConfig:
     @property
     def lifelong(self) -> bool:
         """Whether the preset makes lifelong episodes (scored by throughput)."""
-        from ..data.presets import get_preset
-
         return get_preset(self.preset).mode == "lifelong"
 
     def shield(self) -> ShieldConfig:
@@ -163,7 +163,6 @@ def training_instance(preset_name: str, seed: int, index: int, max_steps: int) -
     (drawn from ``(seed, index)``); for a lifelong preset a lifelong instance with its goal streams."""
     from ..data.generate import map_for, map_kind_of, scenario_seeds
     from ..data.lifelong import lifelong_instance
-    from ..data.presets import get_preset
 
     preset = get_preset(preset_name)
     grid = map_for(preset, index, seed)
