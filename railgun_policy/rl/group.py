@@ -353,15 +353,14 @@ def train_group(cfg: GroupConfig, device: str = "cpu", progress: bool = True) ->
         if stats["states"]:
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             optimizer.step()
+        totals = [np.array([r.soc for r in rolls]) for _, rolls, _ in groups]  # (lifelong: minus the goals)
+        spread = round(float(np.mean([t.std() / max(abs(t.mean()), 1) for t in totals])), 4)
         if lifelong:
-            goals = [np.mean([-r.soc for r in rolls]) for _, rolls, _ in groups]
-            spread = [np.std([r.soc for r in rolls]) / max(abs(np.mean([r.soc for r in rolls])), 1) for _, rolls, _ in groups]
-            score = {"throughput": round(float(np.mean(goals)) / cfg.max_steps, 4),
-                     "throughput_spread": round(float(np.mean(spread)), 4)}
+            score = {"throughput": round(float(-np.mean([t.mean() for t in totals])) / cfg.max_steps, 4),
+                     "throughput_spread": spread}
         else:
-            socs = [np.mean([r.soc for r in rolls]) / inst.lower_bound_soc() for inst, rolls, _ in groups]
-            spread = [np.std([r.soc for r in rolls]) / max(np.mean([r.soc for r in rolls]), 1) for _, rolls, _ in groups]
-            score = {"soc_over_lb": round(float(np.mean(socs)), 4), "soc_spread": round(float(np.mean(spread)), 4)}
+            socs = [t.mean() / inst.lower_bound_soc() for t, (inst, _, _) in zip(totals, groups)]
+            score = {"soc_over_lb": round(float(np.mean(socs)), 4), "soc_spread": spread}
         row = {"update": update + 1, **score, "states": stats["states"],
                "pg_loss": round(stats.get("pg_loss", 0.0), 5), "anchor_kl": round(stats.get("anchor_kl", 0.0), 5),
                "rollout_s": round(t_roll, 1), "step_s": round(time.perf_counter() - t0 - t_roll, 1)}
