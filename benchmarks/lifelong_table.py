@@ -38,16 +38,19 @@ def main() -> None:
             runs[name][(r["set"], r["map_name"], r["num_agents"], r["seed"])].append(float(r["avg_throughput"]))
     # column -> (set, map, agents, instance seed) -> throughput (mean over the algorithm seeds pooled in it)
     columns: dict[str, dict[tuple, float]] = {c: {k: float(np.mean(v)) for k, v in col.items()} for c, col in runs.items()}
-    runs_per_key = {k: max(len(col.get(k, ())) for col in runs.values()) for col in runs.values() for k in col}
+    runs_per_key: dict[tuple, int] = defaultdict(int)  # instance -> the most runs of it in one column
+    for col in runs.values():
+        for k, v in col.items():
+            runs_per_key[k] = max(runs_per_key[k], len(v))
     sets = sorted({k[0] for col in columns.values() for k in col})
     if args.published is not None:
         for peer in args.peers.split(","):
             for s in sets:
                 path = args.published / "lmapf" / s / f"{peer}.jsonl"
                 if path.exists():
+                    published = columns.setdefault(peer, {})
                     for r in read_published_file(path, s, "lmapf"):
-                        columns.setdefault(peer, {})
-                        columns[peer][(s, r["map_name"], r["num_agents"], r["seed"])] = float(r["avg_throughput"])
+                        published[(s, r["map_name"], r["num_agents"], r["seed"])] = float(r["avg_throughput"])
     names = list(columns)
     common = set.intersection(*(set(c) for c in columns.values()))
     print("| set | agents | n | runs | " + " | ".join(names) + " |")

@@ -110,10 +110,15 @@ def lifelong_rollout(policy, instance: Instance, shield: bool, seed: int, steps:
     return run_lifelong(episode.act, instance, steps)[:3]
 
 
+def arrived(positions: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """``(T, N)`` bool: agent ``i`` reached a goal at step ``t`` of an episode (positions and goals ``(T+1, N, 2)``):
+    it stands after the step on the goal it had before it, the lifelong rule."""
+    return (positions[1:] == goals[:-1]).all(axis=2)
+
+
 def arrivals(positions: np.ndarray, goals: np.ndarray) -> np.ndarray:
-    """``(T,)`` goals reached by each step of an episode (positions and goals ``(T+1, N, 2)``): the agents standing
-    on the goal they had before the step, the lifelong rule's count."""
-    return (positions[1:] == goals[:-1]).all(axis=2).sum(axis=1)
+    """``(T,)`` goals reached by each step of an episode (`arrived` summed over the agents)."""
+    return arrived(positions, goals).sum(axis=1)
 
 
 def labelled_states(instance: Instance, positions: np.ndarray, goals: np.ndarray, actions: np.ndarray, stride: int,

@@ -50,6 +50,7 @@ from railgun_env import Instance, Simulator
 from railgun_env.files import atomic_write, atomic_write_text
 from railgun_env.generators import sample_starts_goals
 
+from ..data.lifelong import arrived, lifelong_instance
 from ..data.presets import PRESETS, get_preset
 from ..features import legal_action_mask
 from ..lockstep import RunningEpisode, run_lockstep
@@ -162,7 +163,6 @@ def training_instance(preset_name: str, seed: int, index: int, max_steps: int) -
     """The ``index``-th training instance: map ``index`` of the preset at ``seed``, one of its scenarios
     (drawn from ``(seed, index)``); for a lifelong preset a lifelong instance with its goal streams."""
     from ..data.generate import map_for, map_kind_of, scenario_seeds
-    from ..data.lifelong import lifelong_instance
 
     preset = get_preset(preset_name)
     grid = map_for(preset, index, seed)
@@ -224,7 +224,7 @@ def group_rollouts(policy: RailgunPolicy, instance: Instance, rollouts: int, see
         positions = ep.trajectory()
         if lifelong:
             goals = np.stack(goals_seen[ep.key]).astype(np.int64)
-            reached = (positions[1:] == goals[:-1]).all(axis=2).sum(axis=0)  # POGEMA's lifelong count
+            reached = arrived(positions, goals).sum(axis=0)  # per agent
             out[ep.key] = GroupRollout(positions, choices, bias, learn, -reached, sampling.temperature, goals)
         else:
             out[ep.key] = GroupRollout(positions, choices, bias, learn, pogema_costs(positions, instance.goals),
