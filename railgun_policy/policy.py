@@ -32,8 +32,7 @@ import torch
 from railgun_env.baselines import AgentState, as_agent_state
 from railgun_env.distance import distance_store
 from railgun_env.files import atomic_write, atomic_write_text
-from railgun_env.grid import NUM_ACTIONS, Grid
-from railgun_env.instance import Instance
+from railgun_env.grid import NUM_ACTIONS
 
 from .features import (
     gather_agent_logits,
@@ -43,10 +42,7 @@ from .features import (
     transform_features,
     transform_logits,
 )
-from .planners.lacam import LaCAM
-from .planners.push_cost import PushPrices
 from .planners.pibt import (
-    actions_from_moves,
     distance_preferences_kernel,
     initial_priorities,
     neighbor_table,
@@ -54,6 +50,8 @@ from .planners.pibt import (
     preferences_from_scores,
     update_priorities,
 )
+from .planners.push_cost import PushPrices
+from .planners.rescue import RescuePlan, SummedProgress
 from .settings import SamplingConfig, ShieldConfig
 from .unet import UNet, UNetConfig, tiled_forward
 
@@ -118,11 +116,6 @@ def checkpoint_folder(path: str | Path | None) -> Path:
 MAX_PASS_CELLS = 1 << 19
 """Maps with more padded cells than this (e.g. beyond 512x1024) run the U-Net in row bands (`tiled_forward`) unless
 `RailgunPolicy` is given ``band_rows``; the whole-map pass's activations grow with the map."""
-
-RESCUE_TIME_LIMIT = 10.0
-"""Seconds a rescue plan (`ShieldConfig.rescue_nodes`) may take at most: a safety net; the node and turn budgets
-are meant to end it first, so that the plan does not depend on the machine's speed."""
-
 
 def distance_log_bias(move_dist: np.ndarray, distance_weight: float) -> np.ndarray:
     """The log of the shield's distance bias, ``(N, 5)``: ``-w * delta``, delta in {-1, 0, +1} the change of each
@@ -384,14 +377,11 @@ class _ShieldState:
     clock: int  # this episode's step: the state's clock, or the calls so far for states without one
     arrived: np.ndarray  # whether each agent has stood on its current goal (``team_patience``)
     team_idle: int = 0  # steps since any agent's distance reached a new low
-    sum_best: int = 0  # the lowest summed distance of the agents to their goals so far (rescue_patience)
-    sum_idle: int = 0  # steps since the summed distance reached a new low
+    progress: SummedProgress = field(default_factory=SummedProgress)  # steps without a new low of the summed distance (rescue_patience)
     handed_off: bool = False  # the team plans as pibt-aside until a first arrival
     history: list = field(default_factory=list)
     history_t: int = -1
-    rescue: np.ndarray | None = None  # (T + 1, K, 2) the rescue plan's positions of its agents (rescue_patience)
-    rescue_step: int = 0  # the plan's index of the current positions
-    rescue_agents: np.ndarray | None = None  # (K,) the agents the plan moves
+    rescue: RescuePlan | None = None  # the rescue plan the team follows (rescue_patience)
 
 
 class Episode:
@@ -487,8 +477,8 @@ class Episode:
             self.state = _ShieldState(goals=goals.copy(), best=dist_now.copy(), stall=np.zeros(len(goals), np.int64),
                                       no_swap_until=np.full(len(goals), -1, np.int64),
                                       hold_until=np.full(len(goals), -1, np.int64),
-                                      clock=s.t if s.t is not None else 0, arrived=dist_now == 0,
-                                      sum_best=int(dist_now.sum()))
+                                      clock=s.t if s.t is not None else 0, arrived=dist_now == 0)
+            self.state.progress.update(int(dist_now.sum()))
         else:
             # an agent reached its goal if it stands on it, or (lifelong) if it was handed a new one
             st = self.state
@@ -496,9 +486,7 @@ class Episode:
             reached = (positions == goals).all(axis=1) | new_goal
             self.priorities = update_priorities(self.priorities, reached)
             st.team_idle = 0 if (new_goal | (dist_now < st.best)).any() else st.team_idle + 1
-            total = int(dist_now.sum())
-            st.sum_idle = 0 if new_goal.any() or total < st.sum_best else st.sum_idle + 1
-            st.sum_best = total if new_goal.any() else min(st.sum_best, total)
+            st.progress.update(int(dist_now.sum()), new_goal=bool(new_goal.any()))
             # a first arrival: on the goal for the first time, or (lifelong) the goal reached and replaced
             arrived_before = st.arrived & ~new_goal
             first_arrival = new_goal | ((dist_now == 0) & ~arrived_before)
@@ -516,12 +504,18 @@ class Episode:
         if shield.rescue_patience > 0:
             # the summed distance made no new low for rescue_patience steps: LaCAM* plans the configuration and
             # the team follows the plan (a failed plan waits another rescue_patience steps)
-            if st.rescue is None and st.sum_idle >= shield.rescue_patience:
-                st.sum_idle = 0
-                self._start_rescue(s, positions, goals, shield)
+            if st.rescue is None and st.progress.idle >= shield.rescue_patience:
+                st.progress.idle = 0
+                agents = np.arange(len(positions)) if s.active is None else np.flatnonzero(s.active)
+                st.rescue = RescuePlan.make(s.obstacles, positions, goals, agents, self.rng, shield.rescue_nodes,
+                                            shield.rescue_refine_turns, shield.rescue_max_agents)
+                self.rescues += st.rescue is not None
             if st.rescue is not None:
-                actions = self._follow_rescue(positions, goals)
-                if actions is not None:
+                actions = st.rescue.next_actions(positions, goals)
+                if actions is None:
+                    st.rescue = None
+                else:
+                    self.rescue_steps += 1
                     self.last_step.on_fallback = np.ones(len(positions), dtype=bool)
                     return actions
         if shield.team_patience > 0 and (st.handed_off or st.team_idle >= shield.team_patience):
@@ -569,39 +563,6 @@ class Episode:
         # removed (on_target="finish") are off the map: PIBT plans the others, the removed ones wait
         _, actions = pibt_step(s.obstacles, positions, prefs, self.priorities, goals=goals, distances=s.distances,
                                swap=swap_mask, nbr=nbr, aside=aside_mask, active=s.active)
-        return actions
-
-    def _start_rescue(self, s: AgentState, positions: np.ndarray, goals: np.ndarray, shield: ShieldConfig) -> bool:
-        """Plan the active agents' current configuration with LaCAM* within the rescue budget (seeded from the
-        episode's stream); True when a plan was found and stored. Duplicate goals (lifelong) and teams of more than
-        ``rescue_max_agents`` get no plan."""
-        st = self.state
-        agents = np.arange(len(positions)) if s.active is None else np.flatnonzero(s.active)
-        if not 0 < len(agents) <= shield.rescue_max_agents or len(np.unique(s.goal_cells[agents])) < len(agents):
-            return False
-        instance = Instance(Grid(s.obstacles), positions[agents], goals[agents])
-        planner = LaCAM(refine_turns=shield.rescue_refine_turns, respect_episode_limit=False)
-        sol = planner.plan(instance, time_limit=RESCUE_TIME_LIMIT, seed=int(self.rng.integers(1 << 31)),
-                           node_limit=shield.rescue_nodes)
-        if not sol.solved:
-            return False
-        st.rescue, st.rescue_step, st.rescue_agents = sol.paths, 0, agents
-        self.rescues += 1
-        return True
-
-    def _follow_rescue(self, positions: np.ndarray, goals: np.ndarray) -> np.ndarray | None:
-        """The rescue plan's next actions ``(N,)`` (agents off the plan wait), or None (and the plan dropped) when
-        it is done or the state left it (other positions or goals than planned)."""
-        st = self.state
-        plan, k, agents = st.rescue, st.rescue_step, st.rescue_agents
-        if (k + 1 >= len(plan) or not np.array_equal(positions[agents], plan[k])
-                or not np.array_equal(goals[agents], plan[-1])):
-            st.rescue = st.rescue_agents = None
-            return None
-        actions = np.zeros(len(positions), dtype=np.int64)
-        actions[agents] = actions_from_moves(plan[k], plan[k + 1])
-        st.rescue_step = k + 1
-        self.rescue_steps += 1
         return actions
 
     def _swap_allowed(self, t: int, positions: np.ndarray, goals: np.ndarray, pause: int) -> np.ndarray:

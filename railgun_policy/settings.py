@@ -108,7 +108,8 @@ class ShieldConfig:
         "steps without a new low of the agents' summed distance to their goals after which LaCAM* plans the "
         "current configuration (within rescue_nodes and rescue_refine_turns) and the team follows that plan to "
         "its goals; where it finds none the shield goes on and tries again after as many steps; 0: off; "
-        "default: 16 in one-shot MAPF, off in lifelong runs", type=int)
+        "default: 16 in one-shot MAPF, off in lifelong runs (pibt-lns and railgun-lns use the same rescue "
+        "settings)", type=int)
     rescue_nodes: int = setting(20000,
         "high-level nodes a rescue plan (rescue_patience) may expand at most; with the turn budget the plan does "
         "not depend on the machine's speed")

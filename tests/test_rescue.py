@@ -1,6 +1,8 @@
 """The shield's rescue plans (``ShieldConfig.rescue_patience``): after K steps without a new low of the summed
 distance, LaCAM* plans the configuration and the team follows the plan. Hand-worked episodes under a policy that
-always stays, with the per-agent fallbacks and the team handoff off, so only a rescue can move anyone."""
+always stays, with the per-agent fallbacks and the team handoff off, so only a rescue can move anyone. Then the
+shared pieces (`railgun_policy.planners.rescue`: the progress count by hand, the plan's replay and its refusals)
+and the windowed LNS's rescue: a dead-end corridor that windowed re-planning does not unlock (one-shot MAPF only)."""
 
 from __future__ import annotations
 
@@ -12,6 +14,8 @@ from railgun_env.baselines import AgentState
 from railgun_env.distance import distance_store
 from railgun_policy.evaluation.algorithms import AlgoConfig
 from railgun_policy.settings import SamplingConfig, SettingsError, ShieldConfig
+from railgun_policy.planners.lifelong import WindowLNS
+from railgun_policy.planners.rescue import RescuePlan, SummedProgress
 from stay_policy import always_stay_policy
 
 
@@ -103,3 +107,90 @@ def test_rescue_settings_are_checked_and_stored_only_when_on():
     assert stored == (8, 500, 4, 1024)
     off = AlgoConfig(shield=ShieldConfig(rescue_patience=0)).run_settings("railgun-shield")
     assert not {"rescue_patience", "rescue_nodes", "rescue_refine_turns", "rescue_max_agents"} & set(off)
+
+
+def test_summed_progress_counts_steps_since_a_new_low():
+    progress = SummedProgress()
+    # sums 10, 9, 9, 9, 8, 8, 12 (no new low), then a new goal: the count starts again
+    idles = [progress.update(t) for t in (10, 9, 9, 9, 8, 8, 12)]
+    assert idles == [0, 0, 1, 2, 0, 1, 2]
+    assert progress.update(20, new_goal=True) == 0 and progress.best == 20
+    assert progress.update(19) == 0
+
+
+def corridor(length: int = 6, settled_row: int = 4) -> Instance:
+    """A dead-end corridor (column 1, rows 0..length-1) above an open bottom row. Agent 0 sits on its goal inside
+    the corridor; agent 1 starts in the bottom row below it and must reach the dead end (row 0), so agent 0 has
+    to leave the corridor, let it pass and come back."""
+    grid = parse_pogema_map("\n".join(["#.#"] * length + ["..."]))
+    return Instance(grid, np.array([[settled_row, 1], [length, 1]]), np.array([[settled_row, 1], [0, 1]]),
+                    max_episode_steps=64)
+
+
+def test_rescue_plan_replays_a_collision_free_plan_to_the_goals():
+    inst = corridor()
+    rng = np.random.default_rng(0)
+    plan = RescuePlan.make(inst.grid.obstacles, inst.starts, inst.goals, np.arange(2), rng, 20000, 4, 1024)
+    assert plan is not None
+    sim = Simulator(inst, on_target="nothing", max_episode_steps=64)
+    while (actions := plan.next_actions(sim.positions, sim.goals)) is not None:
+        before = sim.positions.copy()
+        sim.step(actions)
+        assert (sim.positions != before).any() or (actions == 0).all()
+    m = sim.metrics()
+    assert m["CSR"] == 1.0 and m["a_collisions"] == 0
+    # agent 0 leaves (2 steps down, 1 aside) while agent 1 steps aside, so agent 1 needs more than its 6 steps
+    assert m["makespan"] > 6
+
+
+def test_rescue_plan_stops_when_the_state_leaves_it():
+    inst = corridor()
+    plan = RescuePlan.make(inst.grid.obstacles, inst.starts, inst.goals, np.arange(2), np.random.default_rng(0),
+                           20000, 4, 1024)
+    first = plan.next_actions(inst.starts, inst.goals)
+    assert first is not None and (first != 0).any()
+    # the agents did not move as planned: the plan is dropped
+    assert plan.next_actions(inst.starts, inst.goals) is None
+
+
+def test_rescue_plan_refuses_shared_goals_and_large_teams():
+    grid = parse_pogema_map("\n".join(["...."] * 3))
+    obstacles = grid.obstacles
+    starts = np.array([[0, 0], [2, 3]])
+    rng = np.random.default_rng(0)
+    assert RescuePlan.make(obstacles, starts, np.array([[1, 1], [1, 1]]), np.arange(2), rng, 100, 0, 1024) is None
+    assert RescuePlan.make(obstacles, starts, np.array([[1, 1], [1, 2]]), np.arange(2), rng, 100, 0, 1) is None
+    assert RescuePlan.make(obstacles, starts, np.array([[1, 1], [1, 2]]), np.arange(2), rng, 100, 0, 2) is not None
+
+
+def run(inst: Instance, planner: WindowLNS, on_target: str = "nothing", **sim_kwargs):
+    sim = Simulator(inst, on_target=on_target, max_episode_steps=inst.max_episode_steps, **sim_kwargs)
+    planner.reset(seed=0)
+    while not sim.done:
+        sim.step(planner.act(sim))
+    return sim.metrics()
+
+
+def test_window_lns_hands_a_stalled_corridor_to_a_rescue_plan():
+    inst = corridor()
+    planner = WindowLNS(window=4, lns_rounds=16, subset_size=2, rescue_patience=16)
+    m = run(inst, planner)
+    assert m["CSR"] == 1.0 and m["a_collisions"] == 0
+    assert planner.stats["rescues"] >= 1 and planner.stats["rescue_steps"] > 0
+    again = WindowLNS(window=4, lns_rounds=16, subset_size=2, rescue_patience=16)
+    assert run(inst, again) == m  # deterministic for a seed
+
+
+def test_window_lns_never_rescues_in_lifelong_runs():
+    inst = corridor()
+    inst = Instance(inst.grid, inst.starts, goal_sequences=[np.array([[4, 1], [6, 0]]), np.array([[0, 1], [6, 2]])],
+                    max_episode_steps=24)
+    planner = WindowLNS(window=4, lns_rounds=16, subset_size=2, rescue_patience=1)
+    run(inst, planner, on_target="restart")
+    assert planner.stats["rescues"] == 0
+
+
+@pytest.mark.parametrize("kwargs", [{"rescue_patience": -1}, {"rescue_nodes": 0}, {"rescue_max_agents": 0}])
+def test_window_lns_rejects_bad_rescue_settings(kwargs):
+    with pytest.raises(ValueError, match=next(iter(kwargs))):
+        WindowLNS(**kwargs)

@@ -62,6 +62,8 @@ ALGORITHMS = ("railgun-shield", "railgun", "pibt", "pibt-aside", "pibt-priced", 
 LEARNED = ("railgun-shield", "railgun")
 """Step-wise learned policies: episodes batched in lock-step (`run_learned`)."""
 GUIDED = ("railgun-lacam", "railgun-lns")
+RESCUE_FIELDS = ("rescue_patience", "rescue_nodes", "rescue_refine_turns", "rescue_max_agents")
+"""The `ShieldConfig` fields of the rescue plans, which the shield and pibt-lns / railgun-lns share."""
 """Planners guided by the policy, one instance at a time (`run_guided`)."""
 NEEDS_POLICY = LEARNED + GUIDED
 """The algorithms that load the policy checkpoint."""
@@ -148,7 +150,8 @@ class AlgoConfig:
         `SamplingConfig` fields, ``symmetries`` (when not 1) and, shielded, the `ShieldConfig` fields;
         ``lacam_time`` (lacam, railgun-lacam; railgun-lacam also ``checkpoint``, ``precision``, ``symmetries``
         when not 1); the `LifelongLaCAMConfig` fields (lacam-lifelong); the `WindowLNSConfig` fields (pibt-lns,
-        railgun-lns, which also stores ``checkpoint``, ``precision``, ``symmetries`` as railgun-lacam);
+        railgun-lns, which also stores ``checkpoint``, ``precision``, ``symmetries`` as railgun-lacam) and, in
+        one-shot MAPF, the rescue settings (`RESCUE_FIELDS`);
         ``ppo_model`` (ppo-decentralized). ``mode`` resolves the learned algorithms' sampling defaults
         (`sampling_of`)."""
         out: dict = {"algo_seed": self.seed}
@@ -171,7 +174,8 @@ class AlgoConfig:
                 if shield.team_patience == 0:  # (likewise: folders from before the team handoff)
                     del out["team_patience"]
                 if shield.rescue_patience == 0:  # (likewise: folders from before the rescue plans)
-                    del out["rescue_patience"], out["rescue_nodes"], out["rescue_refine_turns"], out["rescue_max_agents"]
+                    for k in RESCUE_FIELDS:
+                        del out[k]
         if algorithm == "pibt-priced":
             priced = self.shield_in(mode)
             out.update(push_cost=priced.push_cost, push_radius=priced.push_radius)
@@ -181,6 +185,9 @@ class AlgoConfig:
             out.update(dataclasses.asdict(self.lifelong))
         if algorithm in ("pibt-lns", "railgun-lns"):
             out.update(dataclasses.asdict(self.window_lns))
+            rescue = self.shield_in(mode)
+            if rescue.rescue_patience > 0:  # (lifelong runs have none: their folders stay comparable)
+                out.update({k: getattr(rescue, k) for k in RESCUE_FIELDS})
         if algorithm == "ppo-decentralized":
             out["ppo_model"] = str(Path(self.ppo_model).resolve()) if self.ppo_model else None
         return out
@@ -323,10 +330,7 @@ def run_classical(instance: Instance, algorithm: str, mode: str, config: AlgoCon
                             mode, config.seed,
                             on_paths)
     if algorithm == "pibt-lns":
-        from ..planners.lifelong import WindowLNS
-
-        return run_stepwise(instance, WindowLNS(**config.window_lns.policy_arguments(), seed=config.seed), algorithm,
-                            mode, config.seed, on_paths)
+        return run_stepwise(instance, window_lns(config, mode), algorithm, mode, config.seed, on_paths)
     if algorithm == "greedy":
         from railgun_env.baselines import GreedyPolicy
 
@@ -341,6 +345,17 @@ def run_classical(instance: Instance, algorithm: str, mode: str, config: AlgoCon
     raise AlgorithmError(f"{algorithm!r} is not a classical algorithm")
 
 
+def window_lns(config: AlgoConfig, mode: str, guide=None):
+    """``pibt-lns`` (or with a ``guide`` ``railgun-lns``): `WindowLNS` with ``config.window_lns`` and the rescue
+    settings of the shield resolved for ``mode`` (rescue plans in one-shot MAPF only, as the shield's)."""
+    from ..planners.lifelong import WindowLNS
+
+    shield = config.shield_in(mode)
+    return WindowLNS(**config.window_lns.policy_arguments(), seed=config.seed, guide=guide,
+                     rescue_patience=shield.rescue_patience, rescue_nodes=shield.rescue_nodes,
+                     rescue_refine_turns=shield.rescue_refine_turns, rescue_max_agents=shield.rescue_max_agents)
+
+
 def run_guided(instance: Instance, algorithm: str, mode: str, config: AlgoConfig, policy,
                on_paths: PathsHook | None = None) -> dict:
     """One episode of a planner guided by ``policy``: ``railgun-lacam`` (`run_lacam`) or ``railgun-lns``
@@ -350,9 +365,8 @@ def run_guided(instance: Instance, algorithm: str, mode: str, config: AlgoConfig
     if algorithm != "railgun-lns":
         raise AlgorithmError(f"{algorithm!r} is not a guided planner")
     from ..guide import PolicyGuide
-    from ..planners.lifelong import WindowLNS
 
-    planner = WindowLNS(**config.window_lns.policy_arguments(), seed=config.seed, guide=PolicyGuide(policy, instance))
+    planner = window_lns(config, mode, PolicyGuide(policy, instance))
     rec = run_stepwise(instance, planner, algorithm, mode, config.seed, on_paths)
     rec.update(guide_calls=planner.stats["guide_calls"], guide_time=planner.stats["guide_time"])
     return rec

@@ -18,6 +18,8 @@ warehouses, so off by default). `LifelongLaCAM.first_action` labels a state anot
 end), and the first step is executed; the previous window, shifted and extended by PIBT, is refined instead when
 it is the cheaper start. Its ``first_action`` labels other policies' states the same way. With a guide
 (``railgun-lns``) that extension step is proposed by PIBT on the guide's (the U-Net's) preference orders.
+In one-shot MAPF episodes `WindowLNS` can hand a stalled team to a LaCAM* rescue plan (`rescue.RescuePlan`, as
+the shield does): windowed re-plans cannot unlock a settled agent that blocks a dead-end corridor.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from .guide import Guide, check_guide_preferences
 from .lacam import LaCAM
 from .pibt import (PIBTPolicy, actions_from_moves, distance_preferences_kernel, initial_priorities, neighbor_table,
                    pibt_step)
+from .rescue import RescuePlan, SummedProgress
 
 
 def distinct_goals(cells: np.ndarray, goal_cells: np.ndarray, distances: DistanceStore, width: int) -> np.ndarray:
@@ -313,6 +316,12 @@ class WindowLNS(_RollingHorizon):
     resolved inside the window only, as in RHCR; every executed step is collision-free. An agent that reaches
     its goal stays on it in the plan until the next re-plan hands it the next goal. Deterministic for a seed.
 
+    ``rescue_patience`` (one-shot MAPF episodes only, ``sim.on_target == "nothing"``; 0: off): after that many
+    steps without a new low of the agents' summed distance to their goals, LaCAM* plans the configuration within
+    ``rescue_nodes`` nodes and ``rescue_refine_turns`` refinement turns (teams of at most ``rescue_max_agents``)
+    and the team follows the plan while the state is the planned one (`rescue.RescuePlan`, the shield's rescue);
+    then windows are planned afresh. ``stats["rescues"]`` / ``["rescue_steps"]`` count the plans and their steps.
+
     With a ``guide`` (``railgun-lns``: the U-Net's `railgun_policy.guide.PolicyGuide` for this instance) the
     warm start's extension step comes from PIBT driven by the guide's preference orders toward the current goals
     (with the shield's step-aside rule) instead of distances: one guide call per re-plan, so each step of a plan
@@ -324,15 +333,21 @@ class WindowLNS(_RollingHorizon):
 
     def __init__(self, window: int = 16, replan_every: int = 1, lns_rounds: int = 64, subset_size: int = 8,
                  max_expansions: int = 4000, warm_start: bool = True, seed: int = 0,
-                 guide: Guide | None = None) -> None:
+                 guide: Guide | None = None, rescue_patience: int = 0, rescue_nodes: int = 20000,
+                 rescue_refine_turns: int = 4, rescue_max_agents: int = 1024) -> None:
         for name, value, low in (("window", window, 1), ("replan_every", replan_every, 1), ("lns_rounds", lns_rounds, 0),
-                                 ("subset_size", subset_size, 1), ("max_expansions", max_expansions, 1)):
+                                 ("subset_size", subset_size, 1), ("max_expansions", max_expansions, 1),
+                                 ("rescue_patience", rescue_patience, 0), ("rescue_nodes", rescue_nodes, 1),
+                                 ("rescue_refine_turns", rescue_refine_turns, 0),
+                                 ("rescue_max_agents", rescue_max_agents, 1)):
             if int(value) != value or value < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
         if replan_every > window:
             raise ValueError(f"replan_every ({replan_every}) must not exceed the window ({window})")
         self.window, self.replan_every, self.lns_rounds = int(window), int(replan_every), int(lns_rounds)
         self.subset_size, self.max_expansions, self.warm_start = int(subset_size), int(max_expansions), bool(warm_start)
+        self.rescue_patience, self.rescue_nodes = int(rescue_patience), int(rescue_nodes)
+        self.rescue_refine_turns, self.rescue_max_agents = int(rescue_refine_turns), int(rescue_max_agents)
         self.seed = seed
         self._pibt = PIBTPolicy(seed)  # the windows' PIBT (restarted per window; keeps its map tables)
         self.guide = guide
@@ -349,8 +364,10 @@ class WindowLNS(_RollingHorizon):
         self._plan: np.ndarray | None = None  # (window+1, N) flat cells, row 0 = the state it was made at
         self._next = 0
         self._restart()
+        self._progress, self._rescue = SummedProgress(), None
+        self._rescue_rng = np.random.default_rng(np.random.SeedSequence([int(self.seed) & 0xFFFFFFFF, 1 << 20]))
         self.stats = {"replans": 0, "lns_rounds": 0, "lns_kept": 0, "warm": 0, "cost_pibt": 0, "cost_refined": 0,
-                      "guide_calls": 0, "guide_time": 0.0}
+                      "guide_calls": 0, "guide_time": 0.0, "rescues": 0, "rescue_steps": 0}
 
     def _replan(self, sim) -> None:
         from .lns import LNSRefiner
@@ -401,11 +418,37 @@ class WindowLNS(_RollingHorizon):
         self._next += 1
         return actions_from_moves(np.stack([here // w, here % w], axis=1), np.stack([there // w, there % w], axis=1))
 
+    def _rescue_actions(self, sim) -> np.ndarray | None:
+        """The rescue plan's joint action at this state, starting a plan after ``rescue_patience`` steps without
+        progress (None: no plan, or the state left it; the window plan is then made afresh)."""
+        positions, goals = np.asarray(sim.positions), np.asarray(sim.goals)
+        cells, goal_cells = np.asarray(sim.cells), np.asarray(sim.goal_cells)
+        idle = self._progress.update(int(sim.instance.distances.cell_distances(goal_cells, cells).sum()))
+        if self._rescue is None and idle >= self.rescue_patience:
+            self._progress.idle = 0
+            self._rescue = RescuePlan.make(sim.instance.grid.obstacles, positions, goals, np.arange(len(positions)),
+                                           self._rescue_rng, self.rescue_nodes, self.rescue_refine_turns,
+                                           self.rescue_max_agents)
+            self.stats["rescues"] += self._rescue is not None
+        if self._rescue is None:
+            return None
+        actions = self._rescue.next_actions(positions, goals)
+        if actions is None:
+            self._rescue = None
+        else:
+            self.stats["rescue_steps"] += 1
+        self._plan = None  # (the window is planned afresh from the state the rescue plan leaves)
+        return actions
+
     def act(self, sim) -> np.ndarray:
         """Joint action ``(N,)`` int64 for the simulator's current state."""
         if sim.t == 0 and self._replans:
             self.reset()
         self._count_steps_since_goal(sim.goal_cells)
+        if self.rescue_patience > 0 and sim.on_target == "nothing":
+            actions = self._rescue_actions(sim)
+            if actions is not None:
+                return actions
         if self._plan is None or self._next >= self.replan_every or \
                 not np.array_equal(self._plan[self._next], np.asarray(sim.cells)):
             self._replan(sim)

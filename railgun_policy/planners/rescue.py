@@ -1,0 +1,80 @@
+"""Rescue plans: when step-wise rules stop making progress in a one-shot MAPF episode, LaCAM* plans the whole
+configuration and the team follows that plan.
+
+Used by the shield (`railgun_policy.policy.Episode`, ``ShieldConfig.rescue_patience``) and by the windowed LNS
+(`railgun_policy.planners.lifelong.WindowLNS`, ``rescue_patience``) in the same way: `SummedProgress` counts the
+steps since the agents' summed distance to their goals last reached a new low; after ``patience`` of them
+`RescuePlan.make` asks LaCAM* for a plan within node and refinement-turn budgets (so the plan does not depend on
+the machine's speed), and `RescuePlan.next_actions` replays it while the state is the planned one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from railgun_env.grid import Grid
+from railgun_env.instance import Instance
+
+from .lacam import LaCAM
+from .pibt import actions_from_moves
+
+RESCUE_TIME_LIMIT = 10.0
+"""Seconds a rescue plan may take at most: a safety net; the node and turn budgets are meant to end it first, so
+that the plan does not depend on the machine's speed."""
+
+
+@dataclass
+class SummedProgress:
+    """Steps since the agents' summed distance to their goals reached a new low (``idle``). A new goal (lifelong)
+    starts the count again from the new sum."""
+
+    best: int | None = None
+    idle: int = 0
+
+    def update(self, total: int, new_goal: bool = False) -> int:
+        """Count one step whose summed distance is ``total``; returns ``idle``."""
+        if self.best is None:
+            self.best, self.idle = int(total), 0
+            return 0
+        self.idle = 0 if new_goal or total < self.best else self.idle + 1
+        self.best = int(total) if new_goal else min(self.best, int(total))
+        return self.idle
+
+
+class RescuePlan:
+    """A LaCAM* plan ``(T + 1, K, 2)`` of the agents ``agents`` ``(K,)``, replayed step by step."""
+
+    def __init__(self, paths: np.ndarray, agents: np.ndarray) -> None:
+        self.paths, self.agents, self.step = paths, agents, 0
+
+    @classmethod
+    def make(cls, obstacles: np.ndarray, positions: np.ndarray, goals: np.ndarray, agents: np.ndarray,
+             rng: np.random.Generator, node_limit: int, refine_turns: int, max_agents: int) -> "RescuePlan | None":
+        """LaCAM* on the configuration of ``agents`` (rows of ``positions`` / ``goals`` ``(N, 2)``), seeded from
+        ``rng`` (one draw, only when a plan is attempted), within ``node_limit`` high-level nodes and
+        ``refine_turns`` refinement turns; None when no plan was found, or the team has more than ``max_agents``
+        agents or shares goals (lifelong streams may)."""
+        agents = np.asarray(agents, dtype=np.int64)
+        w = obstacles.shape[1]
+        goal_cells = goals[agents, 0] * w + goals[agents, 1]
+        if not 0 < len(agents) <= max_agents or len(np.unique(goal_cells)) < len(agents):
+            return None
+        instance = Instance(Grid(obstacles), positions[agents], goals[agents])
+        planner = LaCAM(refine_turns=refine_turns, respect_episode_limit=False)
+        sol = planner.plan(instance, time_limit=RESCUE_TIME_LIMIT, seed=int(rng.integers(1 << 31)),
+                           node_limit=node_limit)
+        return cls(sol.paths, agents) if sol.solved else None
+
+    def next_actions(self, positions: np.ndarray, goals: np.ndarray) -> np.ndarray | None:
+        """The plan's next joint action ``(N,)`` (agents outside the plan wait), or None when the plan is done or
+        the state left it (other positions or goals than planned)."""
+        plan, k, agents = self.paths, self.step, self.agents
+        if (k + 1 >= len(plan) or not np.array_equal(positions[agents], plan[k])
+                or not np.array_equal(goals[agents], plan[-1])):
+            return None
+        actions = np.zeros(len(positions), dtype=np.int64)
+        actions[agents] = actions_from_moves(plan[k], plan[k + 1])
+        self.step = k + 1
+        return actions
