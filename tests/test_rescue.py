@@ -194,3 +194,17 @@ def test_window_lns_never_rescues_in_lifelong_runs():
 def test_window_lns_rejects_bad_rescue_settings(kwargs):
     with pytest.raises(ValueError, match=next(iter(kwargs))):
         WindowLNS(**kwargs)
+
+
+def test_pibt_lns_records_count_its_rescues_in_one_shot_runs():
+    from railgun_policy.evaluation.algorithms import run_classical
+    from railgun_policy.settings import WindowLNSConfig
+
+    config = AlgoConfig(window_lns=WindowLNSConfig(lns_window=4, lns_rounds=16, lns_subset=2))
+    rec = run_classical(corridor(), "pibt-lns", "mapf", config)
+    assert rec["CSR"] == 1.0 and rec["rescues"] >= 1 and rec["rescue_steps"] > 0
+    assert config.run_settings("pibt-lns", "mapf")["rescue_patience"] == 16
+    assert "rescue_patience" not in config.run_settings("pibt-lns", "lmapf")
+    off = AlgoConfig(shield=ShieldConfig(rescue_patience=0), window_lns=config.window_lns)
+    rec = run_classical(corridor(), "pibt-lns", "mapf", off)
+    assert "rescues" not in rec and rec["CSR"] < 1.0  # the corridor of the test above, unsolved without a rescue

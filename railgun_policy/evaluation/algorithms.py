@@ -330,7 +330,8 @@ def run_classical(instance: Instance, algorithm: str, mode: str, config: AlgoCon
                             mode, config.seed,
                             on_paths)
     if algorithm == "pibt-lns":
-        return run_stepwise(instance, window_lns(config, mode), algorithm, mode, config.seed, on_paths)
+        planner = window_lns(config, mode)
+        return _with_rescues(run_stepwise(instance, planner, algorithm, mode, config.seed, on_paths), planner)
     if algorithm == "greedy":
         from railgun_env.baselines import GreedyPolicy
 
@@ -356,10 +357,19 @@ def window_lns(config: AlgoConfig, mode: str, guide=None):
                      rescue_refine_turns=shield.rescue_refine_turns, rescue_max_agents=shield.rescue_max_agents)
 
 
+def _with_rescues(rec: dict, planner) -> dict:
+    """``rec`` with the rescue counts of a `WindowLNS` episode (``rescues``, ``rescue_steps``) when it could rescue
+    (one-shot MAPF with ``rescue_patience`` > 0), as the shield's records have them."""
+    if planner.rescue_patience > 0 and rec["mode"] == "mapf":
+        rec.update(rescues=planner.stats["rescues"], rescue_steps=planner.stats["rescue_steps"])
+    return rec
+
+
 def run_guided(instance: Instance, algorithm: str, mode: str, config: AlgoConfig, policy,
                on_paths: PathsHook | None = None) -> dict:
     """One episode of a planner guided by ``policy``: ``railgun-lacam`` (`run_lacam`) or ``railgun-lns``
-    (`WindowLNS` with the policy's `PolicyGuide`; its record adds ``guide_calls`` and ``guide_time``, s)."""
+    (`WindowLNS` with the policy's `PolicyGuide`; its record adds ``guide_calls`` and ``guide_time``, s, and in
+    one-shot MAPF the rescue counts)."""
     if algorithm == "railgun-lacam":
         return run_lacam(instance, mode, config.lacam_time, config.seed, on_paths=on_paths, policy=policy)
     if algorithm != "railgun-lns":
@@ -367,7 +377,7 @@ def run_guided(instance: Instance, algorithm: str, mode: str, config: AlgoConfig
     from ..guide import PolicyGuide
 
     planner = window_lns(config, mode, PolicyGuide(policy, instance))
-    rec = run_stepwise(instance, planner, algorithm, mode, config.seed, on_paths)
+    rec = _with_rescues(run_stepwise(instance, planner, algorithm, mode, config.seed, on_paths), planner)
     rec.update(guide_calls=planner.stats["guide_calls"], guide_time=planner.stats["guide_time"])
     return rec
 
