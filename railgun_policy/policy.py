@@ -51,7 +51,7 @@ from .planners.pibt import (
     update_priorities,
 )
 from .planners.push_cost import PushPrices
-from .planners.rescue import RescuePlan, SummedProgress
+from .planners.rescue import RescueRule
 from .settings import SamplingConfig, ShieldConfig
 from .unet import UNet, UNetConfig, tiled_forward
 
@@ -377,11 +377,10 @@ class _ShieldState:
     clock: int  # this episode's step: the state's clock, or the calls so far for states without one
     arrived: np.ndarray  # whether each agent has stood on its current goal (``team_patience``)
     team_idle: int = 0  # steps since any agent's distance reached a new low
-    progress: SummedProgress = field(default_factory=SummedProgress)  # steps without a new low of the summed distance (rescue_patience)
     handed_off: bool = False  # the team plans as pibt-aside until a first arrival
     history: list = field(default_factory=list)
     history_t: int = -1
-    rescue: RescuePlan | None = None  # the rescue plan the team follows (rescue_patience)
+    rescue: RescueRule = field(default_factory=RescueRule)  # the rescue plans and the progress count they wait on
 
 
 class Episode:
@@ -426,6 +425,16 @@ class Episode:
         self.seed = seed
         self.reset()
 
+    @property
+    def rescues(self) -> int:
+        """Rescue plans found this episode (``rescue_patience``)."""
+        return 0 if self.state is None else self.state.rescue.plans
+
+    @property
+    def rescue_steps(self) -> int:
+        """Steps of this episode whose actions came from a rescue plan."""
+        return 0 if self.state is None else self.state.rescue.steps
+
     def reset(self, seed: int | None = None) -> None:
         """Start the episode again: the sampling stream from ``seed`` (None: this episode's seed), no priorities."""
         self.seed = self.seed if seed is None else seed
@@ -434,8 +443,6 @@ class Episode:
         self.state: _ShieldState | None = None
         self.last_step: ShieldStep | None = None
         self._push_prices: PushPrices | None = None  # push_cost: the settled agents' clocks
-        self.rescues = 0  # rescue plans found this episode (rescue_patience)
-        self.rescue_steps = 0  # steps whose actions came from a rescue plan
 
     def act(self, state, logits: np.ndarray | None = None) -> np.ndarray:
         """Per-agent actions ``(N,)`` int64 (``logits`` ``(5, H, W)``: this state's, precomputed)."""
@@ -478,7 +485,7 @@ class Episode:
                                       no_swap_until=np.full(len(goals), -1, np.int64),
                                       hold_until=np.full(len(goals), -1, np.int64),
                                       clock=s.t if s.t is not None else 0, arrived=dist_now == 0)
-            self.state.progress.update(int(dist_now.sum()))
+            self.state.rescue.progress.update(int(dist_now.sum()))
         else:
             # an agent reached its goal if it stands on it, or (lifelong) if it was handed a new one
             st = self.state
@@ -486,7 +493,7 @@ class Episode:
             reached = (positions == goals).all(axis=1) | new_goal
             self.priorities = update_priorities(self.priorities, reached)
             st.team_idle = 0 if (new_goal | (dist_now < st.best)).any() else st.team_idle + 1
-            st.progress.update(int(dist_now.sum()), new_goal=bool(new_goal.any()))
+            st.rescue.progress.update(int(dist_now.sum()), new_goal=bool(new_goal.any()))
             # a first arrival: on the goal for the first time, or (lifelong) the goal reached and replaced
             arrived_before = st.arrived & ~new_goal
             first_arrival = new_goal | ((dist_now == 0) & ~arrived_before)
@@ -504,20 +511,11 @@ class Episode:
         if shield.rescue_patience > 0:
             # the summed distance made no new low for rescue_patience steps: LaCAM* plans the configuration and
             # the team follows the plan (a failed plan waits another rescue_patience steps)
-            if st.rescue is None and st.progress.idle >= shield.rescue_patience:
-                st.progress.idle = 0
-                agents = np.arange(len(positions)) if s.active is None else np.flatnonzero(s.active)
-                st.rescue = RescuePlan.make(s.obstacles, positions, goals, agents, self.rng, shield.rescue_nodes,
-                                            shield.rescue_refine_turns, shield.rescue_max_agents)
-                self.rescues += st.rescue is not None
-            if st.rescue is not None:
-                actions = st.rescue.next_actions(positions, goals)
-                if actions is None:
-                    st.rescue = None
-                else:
-                    self.rescue_steps += 1
-                    self.last_step.on_fallback = np.ones(len(positions), dtype=bool)
-                    return actions
+            actions = st.rescue.actions(s.obstacles, positions, goals, s.active, self.rng, shield.rescue_patience,
+                                        shield.rescue_nodes, shield.rescue_refine_turns, shield.rescue_max_agents)
+            if actions is not None:
+                self.last_step.on_fallback = np.ones(len(positions), dtype=bool)
+                return actions
         if shield.team_patience > 0 and (st.handed_off or st.team_idle >= shield.team_patience):
             # the team made no progress for team_patience steps: it plans as pibt-aside until an agent first
             # reaches its current goal (the per-agent rules above have had their turn)

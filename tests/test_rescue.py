@@ -95,7 +95,7 @@ def test_plan_is_dropped_when_the_state_leaves_it():
     assert (moving != 0).all() and episode.rescues == 1  # the plan's first step: both move right
     # the agents did not move (as if the step had been refused): the plan is dropped, the policy's "stay" again
     assert episode.act(AgentState(obstacles, start, goals, None, store, 3)).tolist() == [0, 0]
-    assert episode.state.rescue is None
+    assert episode.state.rescue.plan is None
 
 
 def test_rescue_settings_are_checked_and_stored_only_when_on():

@@ -62,9 +62,9 @@ ALGORITHMS = ("railgun-shield", "railgun", "pibt", "pibt-aside", "pibt-priced", 
 LEARNED = ("railgun-shield", "railgun")
 """Step-wise learned policies: episodes batched in lock-step (`run_learned`)."""
 GUIDED = ("railgun-lacam", "railgun-lns")
+"""Planners guided by the policy, one instance at a time (`run_guided`)."""
 RESCUE_FIELDS = ("rescue_patience", "rescue_nodes", "rescue_refine_turns", "rescue_max_agents")
 """The `ShieldConfig` fields of the rescue plans, which the shield and pibt-lns / railgun-lns share."""
-"""Planners guided by the policy, one instance at a time (`run_guided`)."""
 NEEDS_POLICY = LEARNED + GUIDED
 """The algorithms that load the policy checkpoint."""
 MAPF_ONLY = ("lacam", "railgun-lacam")

@@ -36,7 +36,7 @@ from .guide import Guide, check_guide_preferences
 from .lacam import LaCAM
 from .pibt import (PIBTPolicy, actions_from_moves, distance_preferences_kernel, initial_priorities, neighbor_table,
                    pibt_step)
-from .rescue import RescuePlan, SummedProgress
+from .rescue import RescueRule
 
 
 def distinct_goals(cells: np.ndarray, goal_cells: np.ndarray, distances: DistanceStore, width: int) -> np.ndarray:
@@ -364,7 +364,7 @@ class WindowLNS(_RollingHorizon):
         self._plan: np.ndarray | None = None  # (window+1, N) flat cells, row 0 = the state it was made at
         self._next = 0
         self._restart()
-        self._progress, self._rescue = SummedProgress(), None
+        self._rescue = RescueRule()
         self._rescue_rng = np.random.default_rng(np.random.SeedSequence([int(self.seed) & 0xFFFFFFFF, 1 << 20]))
         self.stats = {"replans": 0, "lns_rounds": 0, "lns_kept": 0, "warm": 0, "cost_pibt": 0, "cost_refined": 0,
                       "guide_calls": 0, "guide_time": 0.0, "rescues": 0, "rescue_steps": 0}
@@ -419,25 +419,16 @@ class WindowLNS(_RollingHorizon):
         return actions_from_moves(np.stack([here // w, here % w], axis=1), np.stack([there // w, there % w], axis=1))
 
     def _rescue_actions(self, sim) -> np.ndarray | None:
-        """The rescue plan's joint action at this state, starting a plan after ``rescue_patience`` steps without
-        progress (None: no plan, or the state left it; the window plan is then made afresh)."""
-        positions, goals = np.asarray(sim.positions), np.asarray(sim.goals)
-        cells, goal_cells = np.asarray(sim.cells), np.asarray(sim.goal_cells)
-        idle = self._progress.update(int(sim.instance.distances.cell_distances(goal_cells, cells).sum()))
-        if self._rescue is None and idle >= self.rescue_patience:
-            self._progress.idle = 0
-            self._rescue = RescuePlan.make(sim.instance.grid.obstacles, positions, goals, np.arange(len(positions)),
-                                           self._rescue_rng, self.rescue_nodes, self.rescue_refine_turns,
-                                           self.rescue_max_agents)
-            self.stats["rescues"] += self._rescue is not None
-        if self._rescue is None:
-            return None
-        actions = self._rescue.next_actions(positions, goals)
-        if actions is None:
-            self._rescue = None
-        else:
-            self.stats["rescue_steps"] += 1
-        self._plan = None  # (the window is planned afresh from the state the rescue plan leaves)
+        """The rescue plan's joint action at this state (`rescue.RescueRule`), or None; while a plan moves the
+        team the window plan is dropped, so that the next window is planned from the state the plan leaves."""
+        rescue = self._rescue
+        rescue.progress.update(int(sim.instance.distances.cell_distances(sim.goal_cells, sim.cells).sum()))
+        actions = rescue.actions(sim.instance.grid.obstacles, np.asarray(sim.positions), np.asarray(sim.goals), None,
+                                 self._rescue_rng, self.rescue_patience, self.rescue_nodes, self.rescue_refine_turns,
+                                 self.rescue_max_agents)
+        self.stats["rescues"], self.stats["rescue_steps"] = rescue.plans, rescue.steps
+        if actions is not None:
+            self._plan = None
         return actions
 
     def act(self, sim) -> np.ndarray:

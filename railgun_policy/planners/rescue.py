@@ -5,7 +5,8 @@ Used by the shield (`railgun_policy.policy.Episode`, ``ShieldConfig.rescue_patie
 (`railgun_policy.planners.lifelong.WindowLNS`, ``rescue_patience``) in the same way: `SummedProgress` counts the
 steps since the agents' summed distance to their goals last reached a new low; after ``patience`` of them
 `RescuePlan.make` asks LaCAM* for a plan within node and refinement-turn budgets (so the plan does not depend on
-the machine's speed), and `RescuePlan.next_actions` replays it while the state is the planned one.
+the machine's speed), and `RescuePlan.next_actions` replays it while the state is the planned one. `RescueRule`
+is that rule for one episode, the piece both callers hold.
 """
 
 from __future__ import annotations
@@ -77,4 +78,35 @@ class RescuePlan:
         actions = np.zeros(len(positions), dtype=np.int64)
         actions[agents] = actions_from_moves(plan[k], plan[k + 1])
         self.step = k + 1
+        return actions
+
+
+class RescueRule:
+    """One episode's rescue plans: after ``patience`` steps without a new low of the summed distance (``progress``,
+    which the caller counts once per step) LaCAM* plans the configuration (`RescuePlan.make` within the budgets)
+    and `actions` replays the plan while the state is the planned one; a failed attempt waits ``patience`` more
+    steps. ``plans`` and ``steps`` count the plans found and the steps they moved."""
+
+    def __init__(self) -> None:
+        self.progress = SummedProgress()
+        self.plan: RescuePlan | None = None
+        self.plans = self.steps = 0
+
+    def actions(self, obstacles: np.ndarray, positions: np.ndarray, goals: np.ndarray, active: np.ndarray | None,
+                rng: np.random.Generator, patience: int, node_limit: int, refine_turns: int,
+                max_agents: int) -> np.ndarray | None:
+        """The rescue plan's joint action ``(N,)`` at this state, a plan of the ``active`` agents (None: all) made
+        first if ``patience`` (> 0) steps have passed without progress; None when there is no plan to follow."""
+        if self.plan is None and self.progress.idle >= patience:
+            self.progress.idle = 0
+            agents = np.arange(len(positions)) if active is None else np.flatnonzero(active)
+            self.plan = RescuePlan.make(obstacles, positions, goals, agents, rng, node_limit, refine_turns, max_agents)
+            self.plans += self.plan is not None
+        if self.plan is None:
+            return None
+        actions = self.plan.next_actions(positions, goals)
+        if actions is None:
+            self.plan = None
+        else:
+            self.steps += 1
         return actions
