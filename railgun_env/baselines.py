@@ -28,7 +28,7 @@ from .simulator import Simulator
 class AgentState:
     """A policy's view of a state: ``obstacles`` (H, W) bool and flat ``cells`` / ``goal_cells`` ``(N,)``
     (r * W + c); from a simulator also ``active`` (agents still on the map), its grid's distance
-    store ``distances`` and the step ``t``."""
+    store ``distances``, the step ``t`` and the episode's step limit ``horizon``."""
 
     obstacles: np.ndarray
     cells: np.ndarray
@@ -36,6 +36,7 @@ class AgentState:
     active: np.ndarray | None = None
     distances: DistanceStore | None = None
     t: int | None = None
+    horizon: int | None = None
 
     @property
     def positions(self) -> np.ndarray:
@@ -64,7 +65,8 @@ def as_agent_state(state: Any) -> AgentState:
         return state
     sim = _find_simulator(state)
     if sim is not None:
-        return AgentState(sim.instance.grid.obstacles, sim.cells, sim.goal_cells, sim.active, sim.instance.distances, sim.t)
+        return AgentState(sim.instance.grid.obstacles, sim.cells, sim.goal_cells, sim.active, sim.instance.distances, sim.t,
+                          sim.max_episode_steps)
     if isinstance(state, dict):
         try:
             obstacles = np.asarray(state["map"])[0] > 0.5

@@ -414,7 +414,9 @@ class Episode:
     without a new low of any agent's distance for that many steps plans as pibt-aside until an agent first
     reaches its goal; ``rescue_patience``: after that many steps without a new low of the agents' summed distance,
     LaCAM* plans the configuration (``rescue_nodes``, ``rescue_refine_turns``) and the team follows the plan while
-    the state is the planned one (``rescues`` and ``rescue_steps`` count the plans found and the steps they moved).
+    the state is the planned one (``rescues`` and ``rescue_steps`` count the plans found and the steps they moved);
+    ``rescue_deadline`` D: a plan is also asked for once the steps left (states from a simulator know the episode's
+    limit) are at most D plus the farthest agent's distance, and ``rescue_fit`` plans it to the steps left.
     A config's fields left None are resolved for one-shot MAPF (`ShieldConfig.resolved`).
     """
 
@@ -511,8 +513,13 @@ class Episode:
         if shield.rescue_patience > 0:
             # the summed distance made no new low for rescue_patience steps: LaCAM* plans the configuration and
             # the team follows the plan (a failed plan waits another rescue_patience steps)
+            # (or, with rescue_deadline, the steps left fall to the deadline plus the farthest agent's distance)
+            steps_left = s.horizon - st.clock if s.horizon is not None else None
+            live = dist_now if s.active is None else dist_now[np.asarray(s.active, dtype=bool)]
             actions = st.rescue.actions(s.obstacles, positions, goals, s.active, self.rng, shield.rescue_patience,
-                                        shield.rescue_nodes, shield.rescue_refine_turns, shield.rescue_max_agents)
+                                        shield.rescue_nodes, shield.rescue_refine_turns, shield.rescue_max_agents,
+                                        shield.rescue_deadline, steps_left, int(live.max(initial=0)),
+                                        shield.rescue_fit)
             if actions is not None:
                 self.last_step.on_fallback = np.ones(len(positions), dtype=bool)
                 return actions

@@ -31,11 +31,12 @@ SHIELDED_TEMPERATURE = 0.3
 UNSHIELDED_TEMPERATURE = 1.0
 """Softmax temperature of the unshielded policy when none is given (the RAILGUN paper's sampling)."""
 RUN_DEFAULTS = {"distance_weight": (8.0, 2.0), "push_cost": (0.5, 0.0), "team_patience": (16, 0),
-                "rescue_patience": (16, 0)}
+                "rescue_patience": (16, 0), "rescue_deadline": (32, 0)}
 """The `ShieldConfig` fields whose default (None) depends on the kind of run: (one-shot MAPF, lifelong). Chosen on
 the POGEMA dev sets (docs/shield.md, "Defaults"): in lifelong runs distance weight 8 lowered the throughput, and the
 push prices with the team handoff lowered it by 0.02%, so lifelong runs keep the shield as it was before them; the
-rescue plans (one-shot MAPF, chosen on the dev sets in 2026-12-24's session 19) plan to goals that do not change."""
+rescue plans (one-shot MAPF, chosen on the dev sets in 2026-12-24's session 19; their deadline in 2026-12-25's
+session 24) plan to goals that do not change."""
 
 
 class SettingsError(ValueError):
@@ -61,7 +62,8 @@ class ShieldConfig:
     """The CS-PIBT shield: the policy's preferences go through PIBT, so the actions are collision-free.
 
     The defaults were chosen by measurement on the POGEMA dev sets (see the README); ``distance_weight``,
-    ``push_cost``, ``team_patience`` and ``rescue_patience`` None are resolved per kind of run (`resolved`,
+    ``push_cost``, ``team_patience``, ``rescue_patience`` and ``rescue_deadline`` None are resolved per kind of
+    run (`resolved`,
     `RUN_DEFAULTS`: one-shot MAPF unless told it is lifelong)."""
 
     patience: int = setting(2,
@@ -110,6 +112,14 @@ class ShieldConfig:
         "its goals; where it finds none the shield goes on and tries again after as many steps; 0: off; "
         "default: 16 in one-shot MAPF, off in lifelong runs (pibt-lns and railgun-lns use the same rescue "
         "settings)", type=int)
+    rescue_deadline: int | None = setting(None,
+        "D: a rescue plan (rescue_patience) is also asked for when the steps left in the episode are at most D "
+        "plus the largest distance of an agent to its goal (attempts stay rescue_patience steps apart), because "
+        "the summed distance can keep falling while a few agents are locked; 0: off; default: 32 in one-shot "
+        "MAPF, off in lifelong runs", type=int)
+    rescue_fit: bool = setting(True,
+        "rescue plans (rescue_patience) know the steps left in the episode: LaCAM* prefers plans with less summed "
+        "lateness past the episode's limit over cheaper ones and re-plans the latest agents first")
     rescue_nodes: int = setting(20000,
         "high-level nodes a rescue plan (rescue_patience) may expand at most; with the turn budget the plan does "
         "not depend on the machine's speed")
@@ -136,6 +146,9 @@ class ShieldConfig:
             _check_int(self, "team_patience", minimum=0)
         if self.rescue_patience is not None:
             _check_int(self, "rescue_patience", minimum=0)
+        if self.rescue_deadline is not None:
+            _check_int(self, "rescue_deadline", minimum=0)
+        _check_bool(self, "rescue_fit")
         _check_int(self, "rescue_nodes", minimum=1)
         _check_int(self, "rescue_refine_turns", minimum=0)
         _check_int(self, "rescue_max_agents", minimum=1)

@@ -35,7 +35,8 @@ def test_from_pretrained_default_is_the_shipped_checkpoint():
     assert policy.model.config.base_channels == config["model"]["base_channels"]
     # trained weights: shielded, they solve a small instance an untrained network of the same preset does not
     inst = make_instance("random", num_agents=8, seed=2, height=12, width=12, density=0.2, max_episode_steps=64)
-    policy_only = ShieldConfig(patience=0, distance_weight=0.0)  # no walking home by the shield's fallbacks
+    # no walking home by the shield's fallbacks, its team handoff or its rescue plans
+    policy_only = ShieldConfig(patience=0, distance_weight=0.0, team_patience=0, rescue_patience=0)
     shipped = run_episode(Simulator(inst, collision_system="strict"), policy.episode(shield=policy_only, seed=0))
     untrained = RailgunPolicy.from_preset(config["preset"], device="cpu", seed=0)
     fresh = run_episode(Simulator(inst, collision_system="strict"), untrained.episode(shield=policy_only, seed=0))

@@ -235,7 +235,8 @@ def test_patience_moves_a_policy_that_never_moves(patience):
     pol.reset()
     sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
     while not sim.done:
-        sim.step(pol.act(sim, shield=ShieldConfig(patience=patience, fallback_hold=0),
+        # (no rescue deadline: this 40-step episode is shorter than its default, 32 steps plus the distance)
+        sim.step(pol.act(sim, shield=ShieldConfig(patience=patience, fallback_hold=0, rescue_deadline=0),
                          sampling=SamplingConfig("argmax")))
     m = sim.metrics()
     assert m["CSR"] == 1.0 and m["makespan"] == 5 * (patience + 1) and m["SoC"] == 2 * 5 * (patience + 1)
@@ -256,7 +257,7 @@ def test_fallback_hold_keeps_distance_order_for_hold_steps(patience, hold, arriv
 
     inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 5]], [[0, 5], [1, 0]])
     pol = always_stay_policy()
-    shield = ShieldConfig(patience=patience, fallback_hold=hold)
+    shield = ShieldConfig(patience=patience, fallback_hold=hold, rescue_deadline=0)  # (as above)
     sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
     while not sim.done:
         sim.step(pol.act(sim, shield=shield, sampling=SamplingConfig("argmax")))
@@ -292,7 +293,8 @@ def test_switch_fallback_hands_stalled_agents_back_to_the_policy(switch_fallback
 
     inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 5]], [[0, 5], [1, 0]])
     pol = always_stay_policy()
-    shield = ShieldConfig(patience=2, fallback_hold=0, rule_switch=2, switch_fallback=switch_fallback)
+    shield = ShieldConfig(patience=2, fallback_hold=0, rule_switch=2, switch_fallback=switch_fallback,
+                          rescue_deadline=0)  # (as above)
     sim = Simulator(inst, collision_system="strict", max_episode_steps=40)
     while not sim.done:
         sim.step(pol.act(sim, shield=shield, sampling=SamplingConfig("argmax")))
@@ -311,7 +313,7 @@ def test_fallback_hold_ends_at_a_new_goal(hold, arrivals):
     seq = [[0, 4] if j % 2 == 0 else [0, 0] for j in range(8)]
     inst = Instance(parse_pogema_map("....."), [[0, 0]], [[0, 4]], goal_sequences=[seq])
     pol = always_stay_policy()
-    shield = ShieldConfig(patience=2, fallback_hold=hold)
+    shield = ShieldConfig(patience=2, fallback_hold=hold, rescue_patience=0)  # (lifelong: no rescue plans)
     sim = Simulator(inst, collision_system="strict", on_target="restart", max_episode_steps=18)
     while not sim.done:
         sim.step(pol.act(sim, shield=shield, sampling=SamplingConfig("argmax")))
@@ -367,15 +369,15 @@ def test_act_defaults_shielded_and_unshielded():
     assert asdict(shielded.shield) == {"patience": 2, "fallback_hold": 16, "distance_weight": 8.0, "swap": True,
                                        "swap_pause": 2, "step_aside": True, "rule_switch": 16, "switch_fallback": True,
                                        "push_cost": 0.5, "push_radius": 16, "team_patience": 16,
-                                       "rescue_patience": 16, "rescue_nodes": 20000, "rescue_refine_turns": 4,
-                                       "rescue_max_agents": 1024}
-    # distance weight, push prices, team handoff and rescue plans are resolved per kind of run: 8, 0.5, 16 and 16
-    # in one-shot MAPF, 2 and off in lifelong runs (the shield as before them); given ones stay
-    fields = lambda c: (c.distance_weight, c.push_cost, c.team_patience, c.rescue_patience)  # noqa: E731
-    assert fields(ShieldConfig()) == (None, None, None, None)
-    assert fields(ShieldConfig().resolved(lifelong=True)) == (2.0, 0.0, 0, 0)
-    given = ShieldConfig(distance_weight=3.0, push_cost=1.0, team_patience=5, rescue_patience=7)
-    assert fields(given.resolved(lifelong=True)) == (3.0, 1.0, 5, 7)
+                                       "rescue_patience": 16, "rescue_deadline": 32, "rescue_fit": True,
+                                       "rescue_nodes": 20000, "rescue_refine_turns": 4, "rescue_max_agents": 1024}
+    # distance weight, push prices, team handoff, rescue plans and their deadline are resolved per kind of run: 8,
+    # 0.5, 16, 16 and 32 in one-shot MAPF, 2 and off in lifelong runs (the shield as before them); given ones stay
+    fields = lambda c: (c.distance_weight, c.push_cost, c.team_patience, c.rescue_patience, c.rescue_deadline)  # noqa: E731
+    assert fields(ShieldConfig()) == (None, None, None, None, None)
+    assert fields(ShieldConfig().resolved(lifelong=True)) == (2.0, 0.0, 0, 0, 0)
+    given = ShieldConfig(distance_weight=3.0, push_cost=1.0, team_patience=5, rescue_patience=7, rescue_deadline=9)
+    assert fields(given.resolved(lifelong=True)) == (3.0, 1.0, 5, 7, 9)
     assert asdict(shielded.sampling) == {"action_mode": "sample", "temperature": 0.3}
     # the paper's unshielded sampling, none of the shield's additions
     unshielded = pol.episode(shield=None)
@@ -383,7 +385,8 @@ def test_act_defaults_shielded_and_unshielded():
     assert asdict(ShieldConfig(patience=0, swap_pause=1, step_aside=False)) == {
         "patience": 0, "fallback_hold": 16, "distance_weight": None, "swap": True, "swap_pause": 1, "step_aside": False,
         "rule_switch": 16, "switch_fallback": True, "push_cost": None, "push_radius": 16, "team_patience": None,
-        "rescue_patience": None, "rescue_nodes": 20000, "rescue_refine_turns": 4, "rescue_max_agents": 1024}
+        "rescue_patience": None, "rescue_deadline": None, "rescue_fit": True, "rescue_nodes": 20000,
+        "rescue_refine_turns": 4, "rescue_max_agents": 1024}
     assert asdict(pol.episode(shield=True, sampling=SamplingConfig("argmax", 0.5)).sampling) == {
         "action_mode": "argmax", "temperature": 0.5}
     for cls, bad in ((SamplingConfig, {"action_mode": "greedy"}), (SamplingConfig, {"temperature": 0.0}),

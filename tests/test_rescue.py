@@ -15,12 +15,14 @@ from railgun_env.distance import distance_store
 from railgun_policy.evaluation.algorithms import AlgoConfig
 from railgun_policy.settings import SamplingConfig, SettingsError, ShieldConfig
 from railgun_policy.planners.lifelong import WindowLNS
-from railgun_policy.planners.rescue import RescuePlan, SummedProgress
+from railgun_policy.planners.rescue import RescuePlan, RescueRule, SummedProgress
 from stay_policy import always_stay_policy
 
 
 def _shield(rescue_patience: int, **kw) -> ShieldConfig:
-    # no distance bias, no progress fallback, no rule switch, no team handoff: "stay" unless a rescue plan moves them
+    # no distance bias, no progress fallback, no rule switch, no team handoff: "stay" unless a rescue plan moves
+    # them; no deadline unless given (these episodes are shorter than the default deadline)
+    kw.setdefault("rescue_deadline", 0)
     return ShieldConfig(patience=0, fallback_hold=0, distance_weight=0.0, rule_switch=0, team_patience=0,
                         rescue_patience=rescue_patience, **kw)
 
@@ -46,6 +48,38 @@ def test_rescue_plan_is_followed_to_the_goals(p):
     assert m["makespan"] == p + 4
     assert m["SoC"] == (p + 2) + (p + 4)
     assert episode.rescues == 1 and episode.rescue_steps == 4
+
+
+@pytest.mark.parametrize("deadline", [6, 10])
+def test_deadline_asks_for_the_plan_while_it_still_fits(deadline):
+    """The map above, a 40-step episode, patience 50 (never reached): the summed distance never falls, yet no
+    patience trigger comes. With deadline D the plan is asked for at the first step t with 40 - t <= D + 4 (B's
+    distance, the farthest): t = 36 - D. A arrives at t + 2, B at t + 4. Without a deadline nobody moves."""
+    inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 0]], [[0, 2], [1, 4]])
+    sim, episode = _run(inst, _shield(50, rescue_deadline=deadline), steps=40)
+    m, t = sim.metrics(), 36 - deadline
+    assert m["CSR"] == 1.0 and m["makespan"] == t + 4 and m["SoC"] == (t + 2) + (t + 4)
+    assert episode.rescues == 1 and episode.rescue_steps == 4
+    sim, episode = _run(inst, _shield(50, rescue_deadline=0), steps=40)
+    assert sim.metrics()["ISR"] == 0.0 and episode.rescues == 0
+
+
+def test_deadline_attempts_are_patience_steps_apart():
+    """Plans that cannot be made (a team above the cap) and a summed distance that falls every step (so the
+    patience count never fires): with patience 3 and deadline 5, farthest agent 4 away, the rule asks at 9 steps
+    left and then every 3 steps."""
+    rule = RescueRule()
+    positions, goals = np.array([[0, 0], [1, 0]]), np.array([[0, 2], [1, 4]])
+    obstacles = np.zeros((2, 6), dtype=bool)
+    asked = []
+    for steps_left in range(12, 0, -1):
+        rule.progress.update(100 + steps_left)
+        before = rule.attempts
+        rule.actions(obstacles, positions, goals, None, np.random.default_rng(0), 3, 100, 0, 1, 5, steps_left, 4)
+        if rule.attempts > before:
+            asked.append(steps_left)
+    assert asked == [9, 6, 3] and rule.plans == 0
+    assert not RescueRule().due(3, 5, None, 4)  # no known episode limit: no deadline
 
 
 def test_no_rescue_for_teams_above_the_cap():
@@ -99,7 +133,8 @@ def test_plan_is_dropped_when_the_state_leaves_it():
 
 
 def test_rescue_settings_are_checked_and_stored_only_when_on():
-    for bad in ({"rescue_patience": -1}, {"rescue_nodes": 0}, {"rescue_refine_turns": -1}, {"rescue_max_agents": 0}):
+    for bad in ({"rescue_patience": -1}, {"rescue_nodes": 0}, {"rescue_refine_turns": -1}, {"rescue_max_agents": 0},
+                {"rescue_deadline": -1}):
         with pytest.raises(SettingsError, match=next(iter(bad))):
             ShieldConfig(**bad)
     on = AlgoConfig(shield=ShieldConfig(rescue_patience=8, rescue_nodes=500)).run_settings("railgun-shield")
@@ -107,6 +142,16 @@ def test_rescue_settings_are_checked_and_stored_only_when_on():
     assert stored == (8, 500, 4, 1024)
     off = AlgoConfig(shield=ShieldConfig(rescue_patience=0)).run_settings("railgun-shield")
     assert not {"rescue_patience", "rescue_nodes", "rescue_refine_turns", "rescue_max_agents"} & set(off)
+    assert (on["rescue_deadline"], on["rescue_fit"]) == (32, True)  # the one-shot defaults
+    before = AlgoConfig(shield=ShieldConfig(rescue_patience=8, rescue_deadline=0, rescue_fit=False))
+    # off: not stored, so folders from before these options stay comparable
+    assert not {"rescue_deadline", "rescue_fit"} & set(before.run_settings("railgun-shield"))
+    late = AlgoConfig(shield=ShieldConfig(rescue_patience=8, rescue_deadline=24, rescue_fit=True))
+    for algorithm in ("railgun-shield", "pibt-lns"):
+        stored = late.run_settings(algorithm, "mapf")
+        assert (stored["rescue_deadline"], stored["rescue_fit"]) == (24, True)
+    with pytest.raises(SettingsError, match="rescue_fit"):
+        ShieldConfig(rescue_fit=1)
 
 
 def test_summed_progress_counts_steps_since_a_new_low():
@@ -141,6 +186,29 @@ def test_rescue_plan_replays_a_collision_free_plan_to_the_goals():
     assert m["CSR"] == 1.0 and m["a_collisions"] == 0
     # agent 0 leaves (2 steps down, 1 aside) while agent 1 steps aside, so agent 1 needs more than its 6 steps
     assert m["makespan"] > 6
+
+
+def _arrivals(paths: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """Each agent's arrival step in ``paths`` ``(T + 1, N, 2)``: the first step from which it stays on its goal."""
+    on_goal = (paths == goals[None]).all(axis=2)
+    stays = np.flip(np.logical_and.accumulate(np.flip(on_goal, axis=0), axis=0), axis=0)
+    return len(paths) - stays.sum(axis=0)
+
+
+def test_a_fitted_rescue_plan_brings_every_agent_within_the_steps_left():
+    """24 agents in a generated 12x12 maze, 2,000 nodes, 2 turns: the plan refined on SoC alone has agents
+    arriving after step 19; planned to 19 steps left (``steps_left``) every agent arrives by then, and the plan
+    is still collision-free (no two agents in one cell, no swaps)."""
+    inst = make_instance("maze", num_agents=24, seed=8, height=12, width=12)
+    args = (inst.grid.obstacles, inst.starts, inst.goals, np.arange(24))
+    plain = RescuePlan.make(*args, np.random.default_rng(0), 2000, 2, 1024)
+    fitted = RescuePlan.make(*args, np.random.default_rng(0), 2000, 2, 1024, steps_left=19)
+    assert _arrivals(plain.paths, inst.goals).max() > 19
+    assert _arrivals(fitted.paths, inst.goals).max() <= 19
+    cells = fitted.paths[..., 0] * 12 + fitted.paths[..., 1]
+    assert all(len(set(row)) == 24 for row in cells.tolist())
+    swaps = (cells[1:, :, None] == cells[:-1, None, :]) & (cells[:-1, :, None] == cells[1:, None, :])
+    assert not (swaps & ~np.eye(24, dtype=bool)[None]).any()
 
 
 def test_rescue_plan_stops_when_the_state_leaves_it():
@@ -190,7 +258,18 @@ def test_window_lns_never_rescues_in_lifelong_runs():
     assert planner.stats["rescues"] == 0
 
 
-@pytest.mark.parametrize("kwargs", [{"rescue_patience": -1}, {"rescue_nodes": 0}, {"rescue_max_agents": 0}])
+def test_window_lns_rescue_deadline():
+    """The corridor with patience 1000 (never reached in 64 steps): no rescue, unsolved; with a deadline of 32 the
+    plan comes once the steps left fall to 32 plus the farthest distance, and the corridor is solved."""
+    patient = WindowLNS(window=4, lns_rounds=16, subset_size=2, rescue_patience=1000, rescue_deadline=0)
+    assert run(corridor(), patient)["CSR"] < 1.0 and patient.stats["rescues"] == 0
+    late = WindowLNS(window=4, lns_rounds=16, subset_size=2, rescue_patience=1000, rescue_deadline=32)
+    m = run(corridor(), late)
+    assert m["CSR"] == 1.0 and m["a_collisions"] == 0 and late.stats["rescues"] == 1
+
+
+@pytest.mark.parametrize("kwargs", [{"rescue_patience": -1}, {"rescue_nodes": 0}, {"rescue_max_agents": 0},
+                                    {"rescue_deadline": -2}])
 def test_window_lns_rejects_bad_rescue_settings(kwargs):
     with pytest.raises(ValueError, match=next(iter(kwargs))):
         WindowLNS(**kwargs)

@@ -98,12 +98,12 @@ def test_stored_settings_are_the_configs_fields():
                         "action_mode": "sample", "temperature": 0.3, "patience": 5, "distance_weight": 8.0, "swap": True, "swap_pause": 2,
                         "step_aside": True, "rule_switch": 16, "fallback_hold": 16, "switch_fallback": True,
                         "push_cost": 0.5, "push_radius": 16, "team_patience": 16, "rescue_patience": 16,
-                        "rescue_nodes": 20000, "rescue_refine_turns": 4,
+                        "rescue_deadline": 32, "rescue_fit": True, "rescue_nodes": 20000, "rescue_refine_turns": 4,
                         "rescue_max_agents": 1024}
     # lifelong runs store their own resolved distance weight, and neither push prices, team handoff nor rescue
     # plans (off there)
-    later = {"push_cost", "push_radius", "team_patience", "rescue_patience", "rescue_nodes", "rescue_refine_turns",
-             "rescue_max_agents"}
+    later = {"push_cost", "push_radius", "team_patience", "rescue_patience", "rescue_deadline", "rescue_fit",
+             "rescue_nodes", "rescue_refine_turns", "rescue_max_agents"}
     lifelong = config.run_settings("railgun-shield", mode="lmapf")
     assert lifelong["distance_weight"] == 2.0 and not later & set(lifelong)
     # push prices, the team handoff and rescue plans are stored only when on (older folders stay comparable)

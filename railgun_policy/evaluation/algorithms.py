@@ -63,7 +63,8 @@ LEARNED = ("railgun-shield", "railgun")
 """Step-wise learned policies: episodes batched in lock-step (`run_learned`)."""
 GUIDED = ("railgun-lacam", "railgun-lns")
 """Planners guided by the policy, one instance at a time (`run_guided`)."""
-RESCUE_FIELDS = ("rescue_patience", "rescue_nodes", "rescue_refine_turns", "rescue_max_agents")
+RESCUE_FIELDS = ("rescue_patience", "rescue_deadline", "rescue_fit", "rescue_nodes", "rescue_refine_turns",
+                 "rescue_max_agents")
 """The `ShieldConfig` fields of the rescue plans, which the shield and pibt-lns / railgun-lns share."""
 NEEDS_POLICY = LEARNED + GUIDED
 """The algorithms that load the policy checkpoint."""
@@ -176,6 +177,9 @@ class AlgoConfig:
                 if shield.rescue_patience == 0:  # (likewise: folders from before the rescue plans)
                     for k in RESCUE_FIELDS:
                         del out[k]
+                else:  # (likewise: folders from before the rescue deadline and fit)
+                    for k in _unset_rescue_options(shield):
+                        del out[k]
         if algorithm == "pibt-priced":
             priced = self.shield_in(mode)
             out.update(push_cost=priced.push_cost, push_radius=priced.push_radius)
@@ -187,10 +191,17 @@ class AlgoConfig:
             out.update(dataclasses.asdict(self.window_lns))
             rescue = self.shield_in(mode)
             if rescue.rescue_patience > 0:  # (lifelong runs have none: their folders stay comparable)
-                out.update({k: getattr(rescue, k) for k in RESCUE_FIELDS})
+                out.update({k: getattr(rescue, k) for k in RESCUE_FIELDS if k not in _unset_rescue_options(rescue)})
         if algorithm == "ppo-decentralized":
             out["ppo_model"] = str(Path(self.ppo_model).resolve()) if self.ppo_model else None
         return out
+
+
+def _unset_rescue_options(shield: ShieldConfig) -> list[str]:
+    """The rescue options that are off (deadline 0, no fit): not stored, so that folders from before them stay
+    comparable."""
+    return [k for k, off in (("rescue_deadline", shield.rescue_deadline == 0), ("rescue_fit", not shield.rescue_fit))
+            if off]
 
 
 def check_algorithms(names: Iterable[str]) -> list[str]:
@@ -353,7 +364,8 @@ def window_lns(config: AlgoConfig, mode: str, guide=None):
 
     shield = config.shield_in(mode)
     return WindowLNS(**config.window_lns.policy_arguments(), seed=config.seed, guide=guide,
-                     rescue_patience=shield.rescue_patience, rescue_nodes=shield.rescue_nodes,
+                     rescue_patience=shield.rescue_patience, rescue_deadline=shield.rescue_deadline,
+                     rescue_fit=shield.rescue_fit, rescue_nodes=shield.rescue_nodes,
                      rescue_refine_turns=shield.rescue_refine_turns, rescue_max_agents=shield.rescue_max_agents)
 
 

@@ -319,7 +319,9 @@ class WindowLNS(_RollingHorizon):
     ``rescue_patience`` (one-shot MAPF episodes only, ``sim.on_target == "nothing"``; 0: off): after that many
     steps without a new low of the agents' summed distance to their goals, LaCAM* plans the configuration within
     ``rescue_nodes`` nodes and ``rescue_refine_turns`` refinement turns (teams of at most ``rescue_max_agents``)
-    and the team follows the plan while the state is the planned one (`rescue.RescuePlan`, the shield's rescue);
+    and the team follows the plan while the state is the planned one (`rescue.RescuePlan`, the shield's rescue;
+    ``rescue_deadline`` D > 0: also once the steps left are at most D plus the farthest agent's distance;
+    ``rescue_fit``: planned to the steps left);
     then windows are planned afresh. ``stats["rescues"]`` / ``["rescue_steps"]`` count the plans and their steps.
 
     With a ``guide`` (``railgun-lns``: the U-Net's `railgun_policy.guide.PolicyGuide` for this instance) the
@@ -333,11 +335,13 @@ class WindowLNS(_RollingHorizon):
 
     def __init__(self, window: int = 16, replan_every: int = 1, lns_rounds: int = 64, subset_size: int = 8,
                  max_expansions: int = 4000, warm_start: bool = True, seed: int = 0,
-                 guide: Guide | None = None, rescue_patience: int = 0, rescue_nodes: int = 20000,
+                 guide: Guide | None = None, rescue_patience: int = 0, rescue_deadline: int = 32,
+                 rescue_fit: bool = True, rescue_nodes: int = 20000,
                  rescue_refine_turns: int = 4, rescue_max_agents: int = 1024) -> None:
         for name, value, low in (("window", window, 1), ("replan_every", replan_every, 1), ("lns_rounds", lns_rounds, 0),
                                  ("subset_size", subset_size, 1), ("max_expansions", max_expansions, 1),
-                                 ("rescue_patience", rescue_patience, 0), ("rescue_nodes", rescue_nodes, 1),
+                                 ("rescue_patience", rescue_patience, 0), ("rescue_deadline", rescue_deadline, 0),
+                                 ("rescue_nodes", rescue_nodes, 1),
                                  ("rescue_refine_turns", rescue_refine_turns, 0),
                                  ("rescue_max_agents", rescue_max_agents, 1)):
             if int(value) != value or value < low:
@@ -346,7 +350,8 @@ class WindowLNS(_RollingHorizon):
             raise ValueError(f"replan_every ({replan_every}) must not exceed the window ({window})")
         self.window, self.replan_every, self.lns_rounds = int(window), int(replan_every), int(lns_rounds)
         self.subset_size, self.max_expansions, self.warm_start = int(subset_size), int(max_expansions), bool(warm_start)
-        self.rescue_patience, self.rescue_nodes = int(rescue_patience), int(rescue_nodes)
+        self.rescue_patience, self.rescue_deadline = int(rescue_patience), int(rescue_deadline)
+        self.rescue_fit, self.rescue_nodes = bool(rescue_fit), int(rescue_nodes)
         self.rescue_refine_turns, self.rescue_max_agents = int(rescue_refine_turns), int(rescue_max_agents)
         self.seed = seed
         self._pibt = PIBTPolicy(seed)  # the windows' PIBT (restarted per window; keeps its map tables)
@@ -422,10 +427,12 @@ class WindowLNS(_RollingHorizon):
         """The rescue plan's joint action at this state (`rescue.RescueRule`), or None; while a plan moves the
         team the window plan is dropped, so that the next window is planned from the state the plan leaves."""
         rescue = self._rescue
-        rescue.progress.update(int(sim.instance.distances.cell_distances(sim.goal_cells, sim.cells).sum()))
+        dist = sim.instance.distances.cell_distances(sim.goal_cells, sim.cells)
+        rescue.progress.update(int(dist.sum()))
         actions = rescue.actions(sim.instance.grid.obstacles, np.asarray(sim.positions), np.asarray(sim.goals), None,
                                  self._rescue_rng, self.rescue_patience, self.rescue_nodes, self.rescue_refine_turns,
-                                 self.rescue_max_agents)
+                                 self.rescue_max_agents, self.rescue_deadline, sim.max_episode_steps - sim.t,
+                                 int(dist.max(initial=0)), self.rescue_fit)
         self.stats["rescues"], self.stats["rescue_steps"] = rescue.plans, rescue.steps
         if actions is not None:
             self._plan = None
