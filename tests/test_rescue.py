@@ -79,7 +79,11 @@ def test_deadline_attempts_are_patience_steps_apart():
         if rule.attempts > before:
             asked.append(steps_left)
     assert asked == [9, 6, 3] and rule.plans == 0
-    assert not RescueRule().due(3, 5, None, 4)  # no known episode limit: no deadline
+    unknown = RescueRule()  # no known episode limit: no deadline
+    for total in range(12, 0, -1):
+        unknown.progress.update(100 + total)
+        unknown.actions(obstacles, positions, goals, None, np.random.default_rng(0), 3, 100, 0, 1, 5, None, 4)
+    assert unknown.attempts == 0
 
 
 def test_no_rescue_for_teams_above_the_cap():

@@ -101,11 +101,11 @@ class RescueRule:
         self.attempts = self.plans = self.steps = 0
         self._since_attempt: int | None = None  # calls since the last attempt (None: none yet)
 
-    def due(self, patience: int, deadline: int = 0, steps_left: int | None = None, farthest: int = 0) -> bool:
-        """Whether a plan is to be asked for now (no plan is being followed): ``patience`` steps without progress,
-        or the ``deadline`` reached (``steps_left`` <= ``deadline`` + ``farthest``, the largest distance of an
-        agent to its goal; ``steps_left`` None: the episode has no known limit) and the last attempt at least
-        ``patience`` steps back."""
+    def _due(self, patience: int, deadline: int, steps_left: int | None, farthest: int) -> bool:
+        """Whether `actions` asks for a plan at this step (no plan is being followed): ``patience`` steps without
+        progress, or the ``deadline`` reached (``steps_left`` <= ``deadline`` + ``farthest``, the largest distance
+        of an agent to its goal; ``steps_left`` None: the episode has no known limit) and the last attempt at
+        least ``patience`` steps back."""
         if self.plan is not None:
             return False
         if self.progress.idle >= patience:
@@ -119,11 +119,11 @@ class RescueRule:
                 max_agents: int, deadline: int = 0, steps_left: int | None = None,
                 farthest: int = 0, fit: bool = False) -> np.ndarray | None:
         """The rescue plan's joint action ``(N,)`` at this state, a plan of the ``active`` agents (None: all) made
-        first if one is `due` (``patience`` > 0; with ``fit`` planned to the ``steps_left``); None when there is
+        first if one is due (``patience`` > 0; with ``fit`` planned to the ``steps_left``); None when there is
         no plan to follow. Called once per step."""
         if self._since_attempt is not None:
             self._since_attempt += 1
-        if self.due(patience, deadline, steps_left, farthest):
+        if self._due(patience, deadline, steps_left, farthest):
             self.progress.idle, self._since_attempt = 0, 0
             self.attempts += 1
             agents = np.arange(len(positions)) if active is None else np.flatnonzero(active)
