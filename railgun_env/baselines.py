@@ -28,7 +28,8 @@ from .simulator import Simulator
 class AgentState:
     """A policy's view of a state: ``obstacles`` (H, W) bool and flat ``cells`` / ``goal_cells`` ``(N,)``
     (r * W + c); from a simulator also ``active`` (agents still on the map), its grid's distance
-    store ``distances``, the step ``t`` and the episode's step limit ``horizon``."""
+    store ``distances``, the step ``t``, the episode's step limit ``horizon`` and whether it is ``lifelong``
+    (``on_target="restart"``: reached goals are replaced)."""
 
     obstacles: np.ndarray
     cells: np.ndarray
@@ -37,6 +38,7 @@ class AgentState:
     distances: DistanceStore | None = None
     t: int | None = None
     horizon: int | None = None
+    lifelong: bool | None = None
 
     @property
     def positions(self) -> np.ndarray:
@@ -66,7 +68,7 @@ def as_agent_state(state: Any) -> AgentState:
     sim = _find_simulator(state)
     if sim is not None:
         return AgentState(sim.instance.grid.obstacles, sim.cells, sim.goal_cells, sim.active, sim.instance.distances, sim.t,
-                          sim.max_episode_steps)
+                          sim.max_episode_steps, sim.on_target == "restart")
     if isinstance(state, dict):
         try:
             obstacles = np.asarray(state["map"])[0] > 0.5

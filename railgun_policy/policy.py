@@ -416,7 +416,9 @@ class Episode:
     LaCAM* plans the configuration (``rescue_nodes``, ``rescue_refine_turns``) and the team follows the plan while
     the state is the planned one (``rescues`` and ``rescue_steps`` count the plans found and the steps they moved);
     ``rescue_deadline`` D: a plan is also asked for once the steps left (states from a simulator know the episode's
-    limit) are at most D plus the farthest agent's distance, and ``rescue_fit`` plans it to the steps left.
+    limit) are at most D plus the farthest agent's distance, and ``rescue_fit`` plans it to the steps left. There
+    are no rescue plans in states known to be lifelong (from a simulator with ``on_target="restart"``), whatever
+    the settings: their goals change under a plan.
     A config's fields left None are resolved for one-shot MAPF (`ShieldConfig.resolved`).
     """
 
@@ -510,7 +512,7 @@ class Episode:
             st.goals = goals.copy()
             st.clock = s.t if s.t is not None else st.clock + 1  # states without a clock count one step per call
         st = self.state
-        if shield.rescue_patience > 0:
+        if shield.rescue_patience > 0 and not s.lifelong:
             # the summed distance made no new low for rescue_patience steps: LaCAM* plans the configuration and
             # the team follows the plan (a failed plan waits another rescue_patience steps)
             # (or, with rescue_deadline, the steps left fall to the deadline plus the farthest agent's distance)

@@ -313,7 +313,7 @@ def test_fallback_hold_ends_at_a_new_goal(hold, arrivals):
     seq = [[0, 4] if j % 2 == 0 else [0, 0] for j in range(8)]
     inst = Instance(parse_pogema_map("....."), [[0, 0]], [[0, 4]], goal_sequences=[seq])
     pol = always_stay_policy()
-    shield = ShieldConfig(patience=2, fallback_hold=hold, rescue_patience=0)  # (lifelong: no rescue plans)
+    shield = ShieldConfig(patience=2, fallback_hold=hold)  # (one-shot rescue settings: off in a lifelong run)
     sim = Simulator(inst, collision_system="strict", on_target="restart", max_episode_steps=18)
     while not sim.done:
         sim.step(pol.act(sim, shield=shield, sampling=SamplingConfig("argmax")))

@@ -86,6 +86,19 @@ def test_deadline_attempts_are_patience_steps_apart():
     assert unknown.attempts == 0
 
 
+def test_no_rescue_in_a_lifelong_episode_whatever_the_settings():
+    """The map above as a lifelong episode of 40 steps (goal streams), the one-shot rescue settings with a
+    deadline that would ask for a plan at the first step: the goals change under a plan, so none is made."""
+    inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 0]],
+                    goal_sequences=[np.array([[0, 2], [0, 0]] * 4), np.array([[1, 4], [1, 0]] * 4)])
+    pol = always_stay_policy()
+    episode = pol.episode(shield=_shield(1, rescue_deadline=64), sampling=SamplingConfig("argmax"))
+    sim = Simulator(inst, collision_system="strict", on_target="restart", max_episode_steps=40)
+    while not sim.done:
+        sim.step(episode.act(sim))
+    assert episode.rescues == 0 and sim.arrivals == 0
+
+
 def test_no_rescue_for_teams_above_the_cap():
     """``rescue_max_agents`` 1: the two agents get no plan, so nobody moves."""
     inst = Instance(parse_pogema_map("......\n......"), [[0, 0], [1, 0]], [[0, 2], [1, 4]])
