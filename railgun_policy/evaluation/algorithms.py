@@ -174,12 +174,9 @@ class AlgoConfig:
                     del out["push_cost"], out["push_radius"]
                 if shield.team_patience == 0:  # (likewise: folders from before the team handoff)
                     del out["team_patience"]
-                if shield.rescue_patience == 0:  # (likewise: folders from before the rescue plans)
-                    for k in RESCUE_FIELDS:
-                        del out[k]
-                else:  # (likewise: folders from before the rescue deadline and fit)
-                    for k in _unset_rescue_options(shield):
-                        del out[k]
+                for k in RESCUE_FIELDS:  # stored as `rescue_settings` says (likewise: older folders)
+                    del out[k]
+                out.update(rescue_settings(shield))
         if algorithm == "pibt-priced":
             priced = self.shield_in(mode)
             out.update(push_cost=priced.push_cost, push_radius=priced.push_radius)
@@ -189,19 +186,20 @@ class AlgoConfig:
             out.update(dataclasses.asdict(self.lifelong))
         if algorithm in ("pibt-lns", "railgun-lns"):
             out.update(dataclasses.asdict(self.window_lns))
-            rescue = self.shield_in(mode)
-            if rescue.rescue_patience > 0:  # (lifelong runs have none: their folders stay comparable)
-                out.update({k: getattr(rescue, k) for k in RESCUE_FIELDS if k not in _unset_rescue_options(rescue)})
+            out.update(rescue_settings(self.shield_in(mode)))  # (none in lifelong runs, which have no rescues)
         if algorithm == "ppo-decentralized":
             out["ppo_model"] = str(Path(self.ppo_model).resolve()) if self.ppo_model else None
         return out
 
 
-def _unset_rescue_options(shield: ShieldConfig) -> list[str]:
-    """The rescue options that are off (deadline 0, no fit): not stored, so that folders from before them stay
+def rescue_settings(shield: ShieldConfig) -> dict:
+    """The rescue settings (`RESCUE_FIELDS`) a result line stores for a resolved ``shield``: none when rescues are
+    off, and neither a deadline of 0 nor a fit that is off, so that folders from before these options stay
     comparable."""
-    return [k for k, off in (("rescue_deadline", shield.rescue_deadline == 0), ("rescue_fit", not shield.rescue_fit))
-            if off]
+    if shield.rescue_patience == 0:
+        return {}
+    off = {"rescue_deadline": shield.rescue_deadline == 0, "rescue_fit": not shield.rescue_fit}
+    return {k: getattr(shield, k) for k in RESCUE_FIELDS if not off.get(k, False)}
 
 
 def check_algorithms(names: Iterable[str]) -> list[str]:
