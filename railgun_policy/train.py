@@ -19,7 +19,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -37,7 +37,7 @@ from .data.presets import LIFELONG_TEACHERS
 from .policy import CheckpointError, RailgunPolicy, native_bf16
 from .settings import add_arguments as add_settings_arguments
 from .settings import from_arguments, setting
-from .unet import UNet, UNetConfig
+from .unet import UNet, UNetConfig, widen
 
 
 @dataclass
@@ -71,7 +71,8 @@ class TrainConfig:
     seed: int = setting(0, "seed of the initialisation, the shuffling and the augmentation")
     resume: bool = setting(False, "continue from OUT/last")
     init: str | None = setting(None, "start from this checkpoint's weights ('shipped' / 'shipped-lifelong': a packaged "
-                                     "model); ignored on --resume", metavar="CKPT")
+                                     "model; a narrower one of the same levels is widened to the preset, computing the same "
+                                     "function); ignored on --resume", metavar="CKPT")
     extra_data: tuple[str, ...] = setting((), "on-policy rounds (`railgun data dagger` folders of --data) added to the "
                                               "training split", metavar="DIR")
     anchor: str | None = setting(None, "keep the model's action distributions near this checkpoint's (same feature "
@@ -86,9 +87,11 @@ def _rank() -> tuple[int, int]:
     return 0, 1
 
 
-def init_weights(model: UNet, checkpoint: str | Path, feature_set: str) -> None:
+def init_weights(model: UNet, checkpoint: str | Path, feature_set: str, seed: int = 0) -> None:
     """Start ``model`` from a checkpoint's weights (``"shipped"``: the packaged ones). The checkpoint must have the
-    same feature set and layer shapes; its map border may differ (borders share all parameters)."""
+    same feature set, levels and inputs, and its map border may differ (borders share all parameters). A checkpoint
+    with fewer base channels is widened to the model's (`unet.widen`: the same function, new channels from
+    ``seed``)."""
     from .policy import CheckpointError, checkpoint_folder, load_checkpoint
 
     folder = checkpoint_folder(checkpoint)
@@ -98,11 +101,19 @@ def init_weights(model: UNet, checkpoint: str | Path, feature_set: str) -> None:
                               f"this run {feature_set!r}")
     theirs = UNetConfig.from_dict(config["model"])
     ours = model.config
-    if (theirs.in_channels, theirs.base_channels, theirs.levels) != (ours.in_channels, ours.base_channels, ours.levels):
+    if (theirs.in_channels, theirs.levels) != (ours.in_channels, ours.levels) or theirs.base_channels > ours.base_channels:
         raise CheckpointError(f"--init {checkpoint} has a U-Net of {theirs.base_channels} base channels, {theirs.levels} "
                               f"levels, {theirs.in_channels} inputs; this run's preset has {ours.base_channels}, "
-                              f"{ours.levels}, {ours.in_channels}")
-    model.load_state_dict(state)
+                              f"{ours.levels}, {ours.in_channels} (a narrower checkpoint of the same levels and "
+                              "inputs is widened; nothing else fits)")
+    if theirs.base_channels == ours.base_channels:
+        model.load_state_dict(state)
+        return
+    narrow = UNet(replace(ours, base_channels=theirs.base_channels))
+    narrow.load_state_dict(state)
+    model.load_state_dict(widen(narrow, ours.base_channels, seed=seed).state_dict())
+    print(f"railgun train: --init {checkpoint} widened from {theirs.base_channels} to {ours.base_channels} base "
+          "channels (the same function; the new channels start from random weights)", file=sys.stderr)
 
 
 def masked_cross_entropy(logits: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -268,7 +279,7 @@ def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), weight_decay=cfg.weight_decay)
     start_epoch, step, best = 0, 0, -1.0
     if cfg.init is not None and not (cfg.resume and (out / "last" / "trainer.pt").exists()):
-        init_weights(model, cfg.init, fs.name)
+        init_weights(model, cfg.init, fs.name, seed=cfg.seed)
     if cfg.resume and (out / "last" / "trainer.pt").exists():
         policy = RailgunPolicy.from_pretrained(out / "last", device="cpu")
         model.load_state_dict(policy.model.state_dict())

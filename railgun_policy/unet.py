@@ -26,7 +26,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-__all__ = ["PRESETS", "UNet", "UNetConfig", "UNetConfigError", "count_parameters", "tiled_forward"]
+__all__ = ["PRESETS", "UNet", "UNetConfig", "UNetConfigError", "count_parameters", "tiled_forward", "widen"]
 
 
 BORDERS = ("obstacle", "zeros")
@@ -243,6 +243,68 @@ def tiled_forward(model: UNet, x: torch.Tensor, band_rows: int) -> torch.Tensor:
         y = model(x[..., lo:hi, :])
         out[..., start:stop, :] = y[..., start - lo : stop - lo, :].float()
     return out
+
+
+def widen(model: UNet, base_channels: int, seed: int = 0) -> UNet:
+    """A wider U-Net (``base_channels`` at the first level, the same levels and inputs) computing the same function.
+
+    Each layer's old channels are the first ones of its wider block; every weight from a new channel into an old
+    one is zero and the head reads only old channels, so the logits are those of ``model`` (up to rounding), in
+    training mode (BatchNorm's statistics are per channel) and in evaluation mode alike. The new channels keep
+    their random initialisation (``seed``); their outgoing weights are zero at first and get gradients from the
+    first step, so training can use the added width from the smaller model's starting point.
+    """
+    old = model.config
+    if base_channels < old.base_channels:
+        raise UNetConfigError(f"widen: {base_channels} base channels is narrower than the model's {old.base_channels}")
+    gen_state = torch.random.get_rng_state()
+    torch.manual_seed(seed)
+    try:
+        wide = UNet(replace(old, base_channels=base_channels))
+    finally:
+        torch.random.set_rng_state(gen_state)
+    device = next(model.parameters()).device
+    wide = wide.to(device)
+    old_w = [old.base_channels * 2**i for i in range(old.levels)]
+    new_w = [base_channels * 2**i for i in range(old.levels)]
+
+    def first(c: int) -> torch.Tensor:
+        return torch.arange(c, device=device)
+
+    def copy_conv(dst: nn.Conv2d, src: nn.Conv2d, out_idx: torch.Tensor, in_idx: torch.Tensor) -> None:
+        dst.weight[out_idx] = 0.0
+        dst.weight[out_idx[:, None], in_idx[None, :]] = src.weight
+        if src.bias is not None:
+            dst.bias[out_idx] = src.bias
+
+    def copy_norm(dst: nn.BatchNorm2d, src: nn.BatchNorm2d, idx: torch.Tensor) -> None:
+        for name in ("weight", "bias", "running_mean", "running_var"):
+            getattr(dst, name)[idx] = getattr(src, name)
+        dst.num_batches_tracked.copy_(src.num_batches_tracked)
+
+    def copy_double(dst: DoubleConv, src: DoubleConv, in_idx: torch.Tensor, c_old: int) -> None:
+        out_idx = first(c_old)
+        copy_conv(dst[0], src[0], out_idx, in_idx)
+        copy_norm(dst[1], src[1], out_idx)
+        copy_conv(dst[3], src[3], out_idx, out_idx)
+        copy_norm(dst[4], src[4], out_idx)
+
+    with torch.no_grad():
+        copy_double(wide.inc, model.inc, first(old.in_channels), old_w[0])
+        for i, (dst, src) in enumerate(zip(wide.down, model.down)):
+            copy_double(dst, src, first(old_w[i]), old_w[i + 1])
+        for j, (dst, src) in enumerate(zip(wide.up, model.up)):
+            i = old.levels - 2 - j  # this block's output level
+            up_out, up_in = first(old_w[i]), first(old_w[i + 1])
+            # ConvTranspose2d weights are (in, out, k, k)
+            dst.up.weight[:, up_out] = 0.0
+            dst.up.weight[up_in[:, None], up_out[None, :]] = src.up.weight
+            dst.up.bias[up_out] = src.up.bias
+            # the block's input is [skip, upsampled]: old channels first in each half
+            concat_idx = torch.cat([first(old_w[i]), new_w[i] + first(old_w[i])])
+            copy_double(dst.conv, src.conv, concat_idx, old_w[i])
+        copy_conv(wide.head, model.head, first(old.out_channels), first(old_w[0]))
+    return wide
 
 
 def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:

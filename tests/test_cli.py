@@ -104,6 +104,21 @@ def test_train_from_the_shipped_weights(cli_dataset, tmp_path, capsys):
     assert "railgun train: --init shipped has a U-Net of" in err and "base channels" in err
 
 
+def test_train_widens_a_narrower_init(cli_dataset, tmp_path, capsys):
+    """``--init shipped --preset medium``: the shipped 16-channel model widened to 32 channels; a run of no steps
+    saves a medium model whose logits on a POGEMA-like state equal the shipped model's."""
+    out = tmp_path / "wide"
+    assert main(["train", "--data", str(cli_dataset), "--epochs", "1", "--batch-size", "8", "--workers", "0",
+                 "--rollout-instances", "0", "--init", "shipped", "--preset", "medium", "--max-steps-per-epoch", "0",
+                 "--no-bf16", "--out", str(out)]) == 0
+    assert "widened from 16 to 32 base channels" in capsys.readouterr().err
+    wide, shipped = RailgunPolicy.from_pretrained(out / "last"), RailgunPolicy.from_pretrained(None)
+    assert wide.model.config.base_channels == 32 and shipped.model.config.base_channels == 16
+    inst = make_instance("random", num_agents=12, seed=4)
+    sim = Simulator(inst)
+    assert np.allclose(wide.logits(sim), shipped.logits(sim), atol=1e-3)
+
+
 # ------------------------------------------------------------------------------------------ RL
 def test_finetune_and_train_decentralized(tmp_path, capsys):
     init = RailgunPolicy.from_preset("tiny", seed=3, device="cpu").save(tmp_path / "init")

@@ -6,7 +6,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from railgun_policy.unet import PRESETS, UNet, UNetConfig, UNetConfigError, count_parameters
+from railgun_policy.unet import PRESETS, UNet, UNetConfig, UNetConfigError, count_parameters, widen
 
 
 def test_paper_parameter_count():
@@ -175,3 +175,56 @@ def test_row_bands_equal_the_whole_map_pass(levels, band):
     torch.testing.assert_close(bands, whole, rtol=1e-5, atol=1e-5)
     with pytest.raises(UNetConfigError, match="padded"):
         tiled_forward(model, x[..., 1:, :], band)
+
+
+def _perturbed(model: UNet, seed: int) -> UNet:
+    """Random BatchNorm affine parameters and running statistics, so that a copy error shows in either mode."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for mod in model.modules():
+            if isinstance(mod, torch.nn.BatchNorm2d):
+                mod.weight.copy_(torch.randn(mod.weight.shape, generator=g))
+                mod.bias.copy_(torch.randn(mod.bias.shape, generator=g))
+                mod.running_mean.copy_(torch.randn(mod.running_mean.shape, generator=g))
+                mod.running_var.copy_(torch.rand(mod.running_var.shape, generator=g) + 0.5)
+    return model
+
+
+@pytest.mark.parametrize("levels, base, wider", [(1, 4, 8), (3, 4, 8), (4, 8, 20)])
+def test_widened_unet_computes_the_same_logits(levels, base, wider):
+    torch.manual_seed(levels)
+    narrow = _perturbed(UNet(UNetConfig(base_channels=base, levels=levels)), seed=levels)
+    wide = widen(narrow, wider, seed=5)
+    assert wide.config.base_channels == wider and wide.config.levels == levels
+    assert count_parameters(wide) == count_parameters(UNet(UNetConfig(base_channels=wider, levels=levels)))
+    x = torch.rand(2, 12, 11, 19)
+    x[:, 0] = (x[:, 0] > 0.7).float()
+    for train_mode in (False, True):  # running statistics, then batch statistics
+        narrow.train(train_mode)
+        wide.train(train_mode)
+        with torch.no_grad():
+            assert torch.allclose(wide(x), narrow(x), atol=1e-4), train_mode
+
+
+def test_widened_channels_learn():
+    """The new channels' outgoing weights start at zero but get gradients at once, so after a few steps the added
+    width changes the logits; the narrow model's weights are not shared with the wide copy."""
+    torch.manual_seed(0)
+    narrow = UNet(UNetConfig(base_channels=4, levels=3))
+    before = {k: v.clone() for k, v in narrow.state_dict().items()}
+    wide = widen(narrow, 8)
+    x = torch.rand(4, 12, 8, 8)
+    target = torch.randint(0, 5, (4, 8, 8))
+    loss = F.cross_entropy(wide(x), target)
+    loss.backward()
+    head_grad_new = wide.head.weight.grad[:, 4:]
+    assert head_grad_new.abs().sum() > 0  # the head's zero weights from the new channels have a gradient
+    opt = torch.optim.SGD(wide.parameters(), lr=0.5)
+    opt.step()
+    assert (wide.head.weight[:, 4:] != 0).any()
+    assert all(torch.equal(v, narrow.state_dict()[k]) for k, v in before.items())
+
+
+def test_widen_refuses_a_narrower_target():
+    with pytest.raises(UNetConfigError, match="narrower"):
+        widen(UNet(UNetConfig(base_channels=8, levels=2)), 4)
