@@ -48,6 +48,8 @@ class TrainConfig:
     data: str = setting(help="dataset folder made by `railgun data generate`")
     out: str = setting(help="checkpoint folder (OUT/last, OUT/best, OUT/log.csv)")
     preset: str = setting("small", "U-Net preset: tiny, small, medium, paper")
+    base_channels: int | None = setting(None, "override the preset's base channels (first-level width; the levels "
+                                              "stay the preset's)", metavar="N")
     feature_set: str | None = setting(None, "feature set (default: railgun_v1)", option="--features")
     epochs: int = setting(4, "passes over the training split")
     batch_size: int = setting(256, "samples per optimizer step (per process under torchrun)")
@@ -273,7 +275,9 @@ def train(cfg: TrainConfig, progress: bool = True, plot: bool = False,
         print(f"railgun train: no validation maps (the split is by map, and {cfg.data} has "
               f"{len(train_ds.manifest['shards'])}): val_acc is not measured and OUT/best is the last epoch",
               file=sys.stderr)
-    model = UNet(UNetConfig.preset(cfg.preset, in_channels=fs.num_channels, obstacle_channel=fs.obstacle_channel)).to(device)
+    width = {} if cfg.base_channels is None else {"base_channels": cfg.base_channels}
+    model = UNet(UNetConfig.preset(cfg.preset, in_channels=fs.num_channels, obstacle_channel=fs.obstacle_channel,
+                                   **width)).to(device)
     if cfg.channels_last:
         model = model.to(memory_format=torch.channels_last)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=(0.9, 0.999), weight_decay=cfg.weight_decay)

@@ -104,16 +104,19 @@ def test_train_from_the_shipped_weights(cli_dataset, tmp_path, capsys):
     assert "railgun train: --init shipped has a U-Net of" in err and "base channels" in err
 
 
-def test_train_widens_a_narrower_init(cli_dataset, tmp_path, capsys):
-    """``--init shipped --preset medium``: the shipped 16-channel model widened to 32 channels; a run of no steps
-    saves a medium model whose logits on a POGEMA-like state equal the shipped model's."""
+@pytest.mark.parametrize("width_args, width", [(["--preset", "medium"], 32), (["--base-channels", "24"], 24)])
+def test_train_widens_a_narrower_init(cli_dataset, tmp_path, capsys, width_args, width):
+    """``--init shipped`` with a wider U-Net (the medium preset, or the small preset at 24 base channels): the
+    shipped 16-channel model widened; a run of no steps saves a model whose logits on a generated state equal the
+    shipped model's."""
     out = tmp_path / "wide"
     assert main(["train", "--data", str(cli_dataset), "--epochs", "1", "--batch-size", "8", "--workers", "0",
-                 "--rollout-instances", "0", "--init", "shipped", "--preset", "medium", "--max-steps-per-epoch", "0",
-                 "--no-bf16", "--out", str(out)]) == 0
-    assert "widened from 16 to 32 base channels" in capsys.readouterr().err
+                 "--rollout-instances", "0", "--init", "shipped", "--max-steps-per-epoch", "0",
+                 "--no-bf16", "--out", str(out)] + width_args) == 0
+    assert f"widened from 16 to {width} base channels" in capsys.readouterr().err
     wide, shipped = RailgunPolicy.from_pretrained(out / "last"), RailgunPolicy.from_pretrained(None)
-    assert wide.model.config.base_channels == 32 and shipped.model.config.base_channels == 16
+    assert wide.model.config.base_channels == width and shipped.model.config.base_channels == 16
+    assert wide.model.config.levels == shipped.model.config.levels == 5
     inst = make_instance("random", num_agents=12, seed=4)
     sim = Simulator(inst)
     assert np.allclose(wide.logits(sim), shipped.logits(sim), atol=1e-3)
