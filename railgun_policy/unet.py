@@ -257,12 +257,9 @@ def widen(model: UNet, base_channels: int, seed: int = 0) -> UNet:
     old = model.config
     if base_channels < old.base_channels:
         raise UNetConfigError(f"widen: {base_channels} base channels is narrower than the model's {old.base_channels}")
-    gen_state = torch.random.get_rng_state()
-    torch.manual_seed(seed)
-    try:
+    with torch.random.fork_rng(devices=[]):  # the caller's random stream is left as it was
+        torch.manual_seed(seed)
         wide = UNet(replace(old, base_channels=base_channels))
-    finally:
-        torch.random.set_rng_state(gen_state)
     device = next(model.parameters()).device
     wide = wide.to(device)
     old_w = [old.base_channels * 2**i for i in range(old.levels)]
